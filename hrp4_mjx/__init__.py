@@ -1,0 +1,5 @@
+"""hrp4_mjx: batched IS-MPC + whole-body inverse dynamics walking for HRP-4 in MJX."""
+
+from hrp4_mjx.config import ControllerConfig
+
+__all__ = ["ControllerConfig"]
