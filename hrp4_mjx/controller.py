@@ -1,0 +1,272 @@
+"""One control tick: measure -> estimate -> IS-MPC -> swing -> ID -> torques -> physics.
+
+Single-robot pure functions over explicit state; vmap `control_tick` / `rollout` for a
+batch (every robot has its own plan, estimator, MPC warm start and physics state).
+
+Physics is split around the controller so that nothing is computed twice: the tick runs
+`mjx.fwd_position` + `mjx.fwd_velocity` at the current state (kinematics, mass matrix,
+bias forces, collisions and constraint rows), the controller reads them, then the same
+Data goes on through `fwd_actuation`, `fwd_acceleration`, the constraint solver and the
+Euler integrator: exactly `mjx.step`, with the controller between its halves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from mujoco import mjx
+from mujoco.mjx._src import solver as mjx_solver
+
+from hrp4_mjx import estimator, ismpc, kinematics, plan as plan_lib, swing, wbc
+from hrp4_mjx.config import ControllerConfig
+from hrp4_mjx.robot import Robot
+
+HIGHEST = jax.lax.Precision.HIGHEST
+
+
+@struct.dataclass
+class ControllerState:
+    """Per-robot controller memory between ticks."""
+
+    tick: jax.Array  # () int32, control ticks since the plan started
+    plan: plan_lib.Plan
+    kalman: estimator.KalmanState
+    mpc_warm: ismpc.IsmpcWarmStart
+    zmp_measured: jax.Array  # (3,) last valid ZMP measurement (held while airborne)
+    zmp_vel_command: jax.Array  # (3,) last MPC input (the Kalman filter's input)
+
+
+@struct.dataclass
+class WalkerState:
+    """Physics + controller state of one robot."""
+
+    data: mjx.Data
+    controller: ControllerState
+
+
+@struct.dataclass
+class TickInfo:
+    """Per-tick diagnostics (all small arrays; a rollout stacks them over time)."""
+
+    com_pos: jax.Array  # (3,) measured CoM, m
+    com_vel: jax.Array  # (3,)
+    com_ref: jax.Array  # (3,) IS-MPC desired CoM
+    zmp_measured: jax.Array  # (3,)
+    zmp_ref: jax.Array  # (3,) IS-MPC ZMP at stage 1
+    sole_pos: jax.Array  # (2, 3) [left, right]
+    sole_yaw: jax.Array  # (2,)
+    torso_tilt: jax.Array  # () rad, angle between torso z axis and world z
+    step_index: jax.Array  # () int32
+    single_support: jax.Array  # () bool
+    mpc_primal_residual: jax.Array  # ()
+    mpc_dual_residual: jax.Array  # ()
+    id_ok: jax.Array  # () bool
+    tau: jax.Array  # (nu,) N*m
+    finite: jax.Array  # () bool: physics state finite after the step
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Controller:
+    """Static bundle: the robot, the config and the constant IS-MPC matrices."""
+
+    robot: Robot
+    cfg: ControllerConfig
+    mpc: ismpc.IsmpcSolver
+
+    @property
+    def init_sole_pos(self) -> np.ndarray:
+        r = self.robot
+        z = r.init_sole_height
+        return np.array([[*r.init_left_sole[:2], z], [*r.init_right_sole[:2], z]], np.float32)
+
+    @property
+    def init_sole_yaw(self) -> np.ndarray:
+        return np.array([self.robot.init_left_sole[2], self.robot.init_right_sole[2]], np.float32)
+
+
+def make_controller(robot: Robot, cfg: ControllerConfig | None = None) -> Controller:
+    cfg = cfg or ControllerConfig()
+    com_h = float(robot.init_com[2])
+    if abs(com_h - cfg.h) > 0.01:
+        raise ValueError(f"ControllerConfig.h = {cfg.h} m but the model's initial CoM height is "
+                         f"{com_h:.4f} m: the LIP height must match the CoM height the ID holds")
+    return Controller(robot=robot, cfg=cfg, mpc=ismpc.make_ismpc(cfg))
+
+
+def build_plan(ctrl: Controller, spec) -> plan_lib.Plan:
+    """Plan from a name or (vx, vy, omega) triples, starting at the initial feet."""
+    return plan_lib.build_plan(spec, ctrl.robot.init_left_sole, ctrl.robot.init_right_sole, ctrl.cfg)
+
+
+def init_walker(ctrl: Controller, plan: plan_lib.Plan) -> WalkerState:
+    """Robot at its initial posture, estimator at the measured state, cold MPC."""
+    robot = ctrl.robot
+    data = mjx.make_data(robot.mj_model)
+    data = data.replace(qpos=jnp.asarray(robot.init_qpos, data.qpos.dtype))
+    com = jnp.asarray(robot.init_com, jnp.float32)
+    zmp = jnp.array([com[0], com[1], 0.0], jnp.float32)
+    measured = jnp.stack([com, jnp.zeros(3, jnp.float32), zmp], axis=1)  # (3 axes, 3)
+    controller = ControllerState(
+        tick=jnp.zeros((), jnp.int32),
+        plan=plan,
+        kalman=estimator.init_kalman(measured),
+        mpc_warm=ismpc.init_warm_start(ctrl.mpc),
+        zmp_measured=zmp,
+        zmp_vel_command=jnp.zeros(3, jnp.float32),
+    )
+    return WalkerState(data=data, controller=controller)
+
+
+def _yaw_rotation(yaw: jax.Array) -> jax.Array:
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    zero, one = jnp.zeros_like(yaw), jnp.ones_like(yaw)
+    return jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]),
+                      jnp.stack([zero, zero, one])])
+
+
+def rotation_error(r_des: jax.Array, r_cur: jax.Array) -> jax.Array:
+    """World-frame rotation vector of R_des R_cur^T (3,), NaN-safe at zero angle."""
+    r = jnp.dot(r_des, r_cur.T, precision=HIGHEST)
+    axis = jnp.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    sin2 = jnp.linalg.norm(axis)  # 2 sin(angle)
+    cos = 0.5 * (jnp.trace(r) - 1.0)
+    angle = jnp.arctan2(0.5 * sin2, cos)
+    # angle / sin(angle) -> 1 as angle -> 0; guard the division (and its gradient)
+    safe = sin2 > 1e-6
+    scale = jnp.where(safe, angle / jnp.where(safe, 0.5 * sin2, 1.0), 1.0)
+    return 0.5 * scale * axis
+
+
+def _task_rows(ctrl: Controller, meas: kinematics.Measurement, kal_mean: jax.Array,
+               mpc_out: ismpc.IsmpcOutput, feet: swing.FootTargets, qpos: jax.Array,
+               qvel: jax.Array):
+    """Stacked task Jacobians (T, nv), desired accelerations (T,), weights (T,).
+
+    Each row follows J qdd = a_ff + Kv e_v + Kp e_p - Jdot v (reference ID).
+    """
+    cfg, robot = ctrl.cfg, ctrl.robot
+    jacs, accs, weights = [], [], []
+
+    def add(jac, acc, weight):
+        jacs.append(jac)
+        accs.append(acc)
+        weights.append(jnp.full(acc.shape, weight, jnp.float32))
+
+    # feet: 6 rows each, [linear; angular], desired orientation = yaw only
+    for i in range(2):
+        r_des = _yaw_rotation(feet.yaw[i])
+        e_p = jnp.concatenate([feet.pos[i] - meas.sole_pos[i], rotation_error(r_des, meas.sole_rot[i])])
+        v_des = jnp.concatenate([feet.lin_vel[i], jnp.array([0.0, 0.0, 1.0]) * feet.yaw_rate[i]])
+        a_des = jnp.concatenate([feet.lin_acc[i], jnp.array([0.0, 0.0, 1.0]) * feet.yaw_acc[i]])
+        acc = (a_des + cfg.kd_feet * (v_des - meas.sole_vel[i]) + cfg.kp_feet * e_p
+               - meas.sole_bias_acc[i])
+        add(meas.sole_jac[i], acc, cfg.w_feet)
+
+    # CoM: the reference's ID compares against the *filtered* CoM state
+    com_pos, com_vel = kal_mean[:, 0], kal_mean[:, 1]
+    acc = (mpc_out.com_acc + cfg.kd_com * (mpc_out.com_vel - com_vel)
+           + cfg.kp_com * (mpc_out.com_pos - com_pos) - meas.com_bias_acc)
+    add(meas.com_jac, acc, cfg.w_com)
+
+    # torso and base: yaw = mean of the feet (roll = pitch = 0)
+    yaw = 0.5 * (feet.yaw[0] + feet.yaw[1])
+    yaw_rate = 0.5 * (feet.yaw_rate[0] + feet.yaw_rate[1])
+    yaw_acc = 0.5 * (feet.yaw_acc[0] + feet.yaw_acc[1])
+    ez = jnp.array([0.0, 0.0, 1.0])
+    for rot, angvel, jac, bias, kp, kd, w in (
+            (meas.torso_rot, meas.torso_angvel, meas.torso_jac, meas.torso_bias_acc,
+             cfg.kp_torso, cfg.kd_torso, cfg.w_torso),
+            (meas.base_rot, meas.base_angvel, meas.base_jac, meas.base_bias_acc,
+             cfg.kp_base, cfg.kd_base, cfg.w_base)):
+        acc = (ez * yaw_acc + kd * (ez * yaw_rate - angvel)
+               + kp * rotation_error(_yaw_rotation(yaw), rot) - bias)
+        add(jac, acc, w)
+
+    # posture: redundant joints back to the initial posture
+    dofs = robot.posture_dofs
+    qpos_adr = robot.mj_model.jnt_qposadr[robot.mj_model.dof_jntid[dofs]]
+    q_init = jnp.asarray(robot.init_qpos[qpos_adr], jnp.float32)
+    sel = jnp.asarray(np.eye(robot.nv, dtype=np.float32)[dofs])
+    acc = cfg.kp_posture * (q_init - qpos[qpos_adr]) - cfg.kd_posture * qvel[dofs]
+    add(sel, acc, cfg.w_posture)
+
+    return jnp.concatenate(jacs), jnp.concatenate(accs), jnp.concatenate(weights)
+
+
+def control_tick(ctrl: Controller, state: WalkerState) -> tuple[WalkerState, TickInfo]:
+    """Advances one robot by one control tick (= one physics step)."""
+    cfg, robot, m = ctrl.cfg, ctrl.robot, ctrl.robot.mjx_model
+    cs = state.controller
+    data = state.data
+
+    # force "sensors": contacts and forces of the last physics step
+    contact_points, contact_forces = kinematics.contact_forces_world(robot, data)
+
+    data = mjx.fwd_position(m, data)
+    data = mjx.fwd_velocity(m, data)
+    meas = kinematics.measure(robot, data)
+    zmp = kinematics.zmp_from_forces(contact_points, contact_forces, meas.com_pos,
+                                     cs.zmp_measured, robot.total_mass, cfg.g, cfg.h)
+
+    measured = jnp.stack([meas.com_pos, meas.com_vel, zmp], axis=1)  # (3 axes, 3)
+    kalman = estimator.kalman_step(cfg, cs.kalman, cs.zmp_vel_command, measured)
+
+    timing = plan_lib.step_timing(cs.plan, cs.tick)
+    centres = plan_lib.zmp_centres(cs.plan, cs.tick, robot.init_left_sole, robot.init_right_sole,
+                                   cfg.horizon)
+    centres = jnp.concatenate([centres, jnp.zeros((1, cfg.horizon), centres.dtype)])
+    mpc_out, mpc_warm = ismpc.solve_ismpc(ctrl.mpc, kalman.mean, centres, cs.mpc_warm)
+
+    feet = swing.foot_targets(cs.plan, cs.tick, ctrl.init_sole_pos, ctrl.init_sole_yaw, cfg)
+    task_jac, task_acc, task_weight = _task_rows(ctrl, meas, kalman.mean, mpc_out, feet,
+                                                 data.qpos, data.qvel)
+    left_active = jnp.where(timing.single_support, timing.support_left, True)
+    right_active = jnp.where(timing.single_support, ~timing.support_left, True)
+    contact_active = jnp.stack([left_active, right_active]).astype(jnp.float32)
+    contact_jac = jnp.einsum("fij,fjn->fin", _sole_frame(meas.sole_rot), meas.sole_jac,
+                             precision=HIGHEST)
+    problem = wbc.IdProblem(
+        mass_matrix=meas.mass_matrix, bias=meas.bias, task_jac=task_jac, task_acc=task_acc,
+        task_weight=task_weight, contact_jac=contact_jac, contact_active=contact_active)
+    sol = wbc.solve_id(problem, cfg)
+    limit = jnp.asarray(robot.torque_limit, jnp.float32)
+    tau = jnp.clip(sol.tau, -limit, limit)
+
+    data = data.replace(ctrl=tau)
+    data = mjx.fwd_actuation(m, data)
+    data = mjx.fwd_acceleration(m, data)
+    data = mjx_solver.solve(m, data)
+    data = mjx.euler(m, data)
+
+    finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+    torso_z = meas.torso_rot[:, 2]
+    info = TickInfo(
+        com_pos=meas.com_pos, com_vel=meas.com_vel, com_ref=mpc_out.com_pos,
+        zmp_measured=zmp, zmp_ref=mpc_out.zmp_pos,
+        sole_pos=meas.sole_pos,
+        sole_yaw=jnp.arctan2(meas.sole_rot[:, 1, 0], meas.sole_rot[:, 0, 0]),
+        torso_tilt=jnp.arccos(jnp.clip(torso_z[2], -1.0, 1.0)),
+        step_index=timing.index, single_support=timing.single_support,
+        mpc_primal_residual=mpc_out.primal_residual, mpc_dual_residual=mpc_out.dual_residual,
+        id_ok=sol.ok, tau=tau, finite=finite)
+    controller = cs.replace(tick=cs.tick + 1, kalman=kalman, mpc_warm=mpc_warm, zmp_measured=zmp,
+                            zmp_vel_command=mpc_out.zmp_vel)
+    return WalkerState(data=data, controller=controller), info
+
+
+def _sole_frame(sole_rot: jax.Array) -> jax.Array:
+    """(2, 6, 6) block-diag(R^T, R^T): world [lin; ang] rows -> sole-frame rows."""
+    rt = jnp.swapaxes(sole_rot, -1, -2)
+    zero = jnp.zeros_like(rt)
+    return jnp.concatenate([jnp.concatenate([rt, zero], -1), jnp.concatenate([zero, rt], -1)], -2)
+
+
+def rollout(ctrl: Controller, state: WalkerState, num_ticks: int):
+    """`num_ticks` control ticks in a lax.scan -> (final state, TickInfo stacked (T, ...))."""
+    def body(s, _):
+        return control_tick(ctrl, s)
+    return jax.lax.scan(body, state, None, length=num_ticks)

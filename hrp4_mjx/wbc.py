@@ -1,0 +1,313 @@
+"""Whole-body inverse dynamics (ID) QP -> joint torques. Pure JAX, fixed cost, differentiable.
+
+The reference QP (per robot; nv = 30 dofs, the first 6 the floating base):
+
+    min_{qdd, tau, w}  sum_i weight_i (J_i qdd - a_i)^2 + eps ||w||^2
+    s.t.  M qdd + bias = S^T tau + Jc^T w                       (nv rows)
+          per active foot (sole frame, about the sole site):
+          |m_x| <= d f_z,  |m_y| <= d f_z,  |f_x| <= mu f_z,  |f_y| <= mu f_z   (8 rows)
+
+with w = [w_left, w_right], each [f_x, f_y, f_z, m_x, m_y, m_z] (N, N*m), d = foot_size/2,
+eps = cfg.wrench_reg. A swing foot's wrench is exactly 0 (it does not enter the dynamics).
+
+Why this solver (see shared/DESIGN.md, "ID QP"): fixed-iteration ADMM on the 72-variable
+problem is badly conditioned (eps = 1e-6 alone fixes the internal forces of double
+support), so the problem is reduced exactly before any iteration:
+
+1. tau is eliminated with the actuated rows: tau = (M qdd + bias - Jc^T w)[6:].
+2. qdd is eliminated by equality-constrained least squares with the base rows
+   M_b qdd + bias_b = B w (B = Jc_b^T, 6x12) as the equality: qdd is affine in B w and
+   the task cost becomes ||R_s^{-1}(B w - d)||^2 + const (S_b = M_b H^{-1} M_b^T = R_s R_s^T).
+3. The 12 wrench variables are rotated to w = V1 y1 + V2 y2, V1 an orthonormal basis of
+   range(B^T), V2 one of null(B) (the internal forces). Because B V2 = 0 by construction,
+   the y2 block of the Hessian is *set* to eps*I, never formed as V2^T (B^T P B + eps I) V2
+   (in float32 that subtraction would cancel eps away and leave the internal forces to
+   rounding noise). Whitening z1 = L11^T y1 (L11 L11^T = F^T F + eps I), z2 = sqrt(eps) y2
+   turns the QP into a projection onto a polyhedral cone,
+       min_z ||z - z*||^2  s.t.  A z >= 0     (16 rows, unit-normalised, swing rows off),
+   which is solved at the scale |z*| = 1 (the solution is positively homogeneous in z*).
+4. A fixed number of Mehrotra predictor-corrector interior-point iterations (stop-
+   gradient), then one exact solve on the active set they identify (lambda > slack),
+   kept only if it is primal and dual feasible. Gradients flow through the active-set
+   solve only: that is the exact implicit derivative of the QP solution wherever the
+   active set is locally constant (strict complementarity).
+
+Everything is dense small linear algebra (Cholesky of 30x30, 6x6, 12x12, 16x16) with
+static shapes and iteration counts: jit-, vmap- and grad-friendly. No jax.jit here.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from jax.scipy.linalg import cho_solve, solve_triangular
+
+from hrp4_mjx.config import ControllerConfig
+
+N_BASE = 6  # floating-base dofs (MuJoCo free joint: world linear, body angular velocity)
+N_CONE = 8  # cone rows per foot
+_HI = jax.lax.Precision.HIGHEST
+
+
+@struct.dataclass
+class IdProblem:
+    """One robot's ID QP data (add a leading batch axis and vmap for many robots).
+
+    mass_matrix:    (nv, nv) joint-space inertia M (kg, kg*m, kg*m^2).
+    bias:           (nv,) qfrc_bias = Coriolis + centrifugal + gravity (N, N*m).
+    task_jac:       (T, nv) stacked task rows J.
+    task_acc:       (T,) desired task accelerations a (= a_ff + Kv e_v + Kp e_p - Jdot v;
+                    m/s^2 or rad/s^2).
+    task_weight:    (T,) per-row weights (>= 0).
+    contact_jac:    (2, 6, nv) sole-frame contact Jacobians [left, right],
+                    [R^T Jp; R^T Jr] of the sole sites.
+    contact_active: (2,) {0., 1.} [left, right]; an inactive foot's wrench is 0.
+    """
+
+    mass_matrix: jax.Array
+    bias: jax.Array
+    task_jac: jax.Array
+    task_acc: jax.Array
+    task_weight: jax.Array
+    contact_jac: jax.Array
+    contact_active: jax.Array
+
+
+@struct.dataclass
+class IdSolution:
+    """Solution and solver status of one ID QP.
+
+    tau:             (nu,) joint torques (N*m), = the actuated rows (6:) of S^T tau.
+    qdd:             (nv,) generalized accelerations.
+    wrench:          (2, 6) sole-frame wrenches [left, right], [f (N), m (N*m)] about the
+                     sole sites; exactly 0 for an inactive foot.
+    cone_violation:  () max over active cone rows of the relative violation
+                     max(0, -c.w) / (c_fz * (f_z + 1e-3 * |f_z,total| + 1e-9)), c_fz = d for
+                     CoP rows, mu for friction rows: 1e-4 means the CoP leaves the box, or
+                     the tangential force leaves the pyramid, by 1e-4 of its half-size.
+    complementarity: () max_i lambda_i * slack_i of the accepted wrench QP iterate, in the
+                     unit-scaled coordinates (0 up to rounding for the active-set solve).
+    ipm_residual:    () max primal/dual residual of the last interior-point iterate (scaled).
+    polished:        () bool, the exact active-set solve was accepted.
+    ok:              () bool, a usable solution: finite and either polished or an
+                     interior-point iterate with residual and complementarity below
+                     cfg.id_tol. False = "ID infeasible" for the caller.
+    """
+
+    tau: jax.Array
+    qdd: jax.Array
+    wrench: jax.Array
+    cone_violation: jax.Array
+    complementarity: jax.Array
+    ipm_residual: jax.Array
+    polished: jax.Array
+    ok: jax.Array
+
+
+def _mm(a, b):
+    return jnp.matmul(a, b, precision=_HI)
+
+
+def cone_matrix(mu: float, foot_size: float, dtype=jnp.float32) -> jax.Array:
+    """(8, 6) rows c with c . w >= 0 <=> |m_x|, |m_y| <= d f_z and |f_x|, |f_y| <= mu f_z."""
+    d = 0.5 * foot_size
+    rows = []
+    for i in (3, 4):  # CoP rows: d f_z -+ m
+        for s in (1.0, -1.0):
+            r = [0.0] * 6
+            r[2], r[i] = d, -s
+            rows.append(r)
+    for i in (0, 1):  # friction rows: mu f_z -+ f
+        for s in (1.0, -1.0):
+            r = [0.0] * 6
+            r[2], r[i] = mu, -s
+            rows.append(r)
+    return jnp.asarray(rows, dtype=dtype)
+
+
+def _safe_norm(x, axis=-1, keepdims=False):
+    # sqrt(sum x^2 + tiny): finite gradient at x = 0 (swing rows, flight).
+    tiny = jnp.finfo(x.dtype).tiny
+    return jnp.sqrt(jnp.sum(x * x, axis=axis, keepdims=keepdims) + tiny)
+
+
+def _max_step(v, dv):
+    """Largest alpha in (0, 1] with v + alpha dv >= 0 (v > 0)."""
+    ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
+    return jnp.minimum(1.0, jnp.min(ratio))
+
+
+def _ipm(a, b, zstar, iters: int):
+    """Mehrotra predictor-corrector IPM for min 1/2||z - z*||^2 s.t. a z >= b.
+
+    a (m, n) with unit rows (or zero rows with b = -1: always inactive), b (m,), z* (n,)
+    with |z*| ~ 1. Returns (z, slack, lambda, residual). Fixed iteration count; the
+    Newton system is the primal normal-equation form (I + A^T D A) (n x n, Cholesky).
+    """
+    n, m = a.shape[1], a.shape[0]
+    dtype = a.dtype
+    eye = jnp.eye(n, dtype=dtype)
+    # D = lambda / slack is capped so I + A^T D A stays Cholesky-safe in float32; past
+    # the cap the step is an inexact Newton step (residuals are still exact) and the
+    # active-set solve supplies the final digits.
+    d_max = 1.0 / (100.0 * jnp.finfo(dtype).eps)
+
+    def newton(z, s, lam):
+        rd = z - zstar - _mm(a.T, lam)
+        rp = _mm(a, z) - s - b
+        dmat = jnp.minimum(lam / s, d_max)
+        k = eye + _mm(a.T * dmat, a)
+        chol = jnp.linalg.cholesky(k)
+
+        def solve(rc):
+            rhs = -rd + _mm(a.T, (rc - lam * rp) / s)
+            dz = cho_solve((chol, True), rhs)
+            ds = _mm(a, dz) + rp
+            dlam = (rc - lam * ds) / s
+            return dz, ds, dlam
+
+        return rd, rp, solve
+
+    def body(carry, _):
+        z, s, lam = carry
+        _, _, solve = newton(z, s, lam)
+        mu = jnp.dot(s, lam) / m
+        dz_a, ds_a, dl_a = solve(-s * lam)
+        alpha_a = jnp.minimum(_max_step(s, ds_a), _max_step(lam, dl_a))
+        mu_a = jnp.dot(s + alpha_a * ds_a, lam + alpha_a * dl_a) / m
+        sigma = (mu_a / mu) ** 3
+        dz, ds, dl = solve(-s * lam - ds_a * dl_a + sigma * mu)
+        alpha = 0.99 * jnp.minimum(_max_step(s, ds), _max_step(lam, dl))
+        alpha = jnp.minimum(alpha, 1.0)
+        return (z + alpha * dz, s + alpha * ds, lam + alpha * dl), None
+
+    init = (zstar, jnp.ones((m,), dtype), jnp.ones((m,), dtype))
+    (z, s, lam), _ = jax.lax.scan(body, init, None, length=iters)
+    rd = z - zstar - _mm(a.T, lam)
+    rp = _mm(a, z) - s - b
+    res = jnp.maximum(jnp.max(jnp.abs(rd)), jnp.max(jnp.abs(rp)))
+    return z, s, lam, res
+
+
+def _active_set_solve(a, zstar, active, refine: int = 3):
+    """Exact projection of z* onto {z : a_i z = 0, i active}: z = z* + a^T lambda.
+
+    (m,) lambda solves (A_act A_act^T) lambda_act = -A_act z* (inactive lambda = 0). The
+    system is regularised by delta*I (an unloaded foot makes its 8 rows dependent) and
+    the regularisation is removed by iterative refinement, which converges wherever the
+    active rows are independent; dependent rows leave lambda non-unique but z exact.
+    """
+    m = a.shape[0]
+    dtype = a.dtype
+    act = active.astype(dtype)
+    gram = _mm(a, a.T) * act[:, None] * act[None, :]
+    gram_exact = gram + jnp.diag(1.0 - act)
+    delta = jnp.sqrt(jnp.finfo(dtype).eps) * 1e-2
+    chol = jnp.linalg.cholesky(gram_exact + delta * jnp.eye(m, dtype=dtype))
+    rhs = -act * _mm(a, zstar)
+    lam = cho_solve((chol, True), rhs)
+    for _ in range(refine):
+        lam = lam + cho_solve((chol, True), rhs - _mm(gram_exact, lam))
+    lam = lam * act
+    return zstar + _mm(a.T, lam), lam
+
+
+def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
+    """Solve one ID QP (vmap for a batch). Differentiable w.r.t. every problem field.
+
+    Cost: one 30x30 Cholesky + a handful of 6x6 factorizations, cfg.id_ipm_iters
+    interior-point iterations on 12 variables / 16 rows, one 16x16 active-set solve.
+    """
+    mass, bias = problem.mass_matrix, problem.bias
+    dtype = mass.dtype
+    nv = mass.shape[-1]
+    eps = jnp.asarray(cfg.wrench_reg, dtype)
+    eye6 = jnp.eye(N_BASE, dtype=dtype)
+    zero6 = jnp.zeros((N_BASE, N_BASE), dtype)
+
+    # --- 1-2. qdd by equality-constrained least squares, affine in r = B w - bias_b.
+    sw = jnp.sqrt(problem.task_weight)
+    aw = sw[:, None] * problem.task_jac
+    h = _mm(aw.T, aw)
+    lh = jnp.linalg.cholesky(h)
+    mb = mass[:N_BASE]
+    e = solve_triangular(lh, mb.T, lower=True)  # (nv, 6) = Lh^{-1} M_b^T
+    s_b = _mm(e.T, e)  # M_b H^{-1} M_b^T, formed as E^T E: symmetric PSD by construction
+    rs = jnp.linalg.cholesky(s_b)
+    xu = cho_solve((lh, True), _mm(aw.T, sw * problem.task_acc))  # unconstrained qdd
+    ru = _mm(mb, xu)
+    # qdd = xu + gq @ Rs^{-1} (r - ru), gq = H^{-1} M_b^T Rs^{-T}
+    gq = solve_triangular(lh.T, solve_triangular(rs, e.T, lower=True).T, lower=False)
+
+    # --- 3. wrench coordinates: range(B^T) / null(B), swing foot masked.
+    act = problem.contact_active.astype(dtype)
+    jc = problem.contact_jac * act[:, None, None]
+    b_l, b_r = jc[0, :, :N_BASE].T, jc[1, :, :N_BASE].T  # (6, 6) sole wrench -> base force
+    bm = jnp.concatenate([b_l, b_r], axis=1)  # (6, 12)
+    n_act = act[0] + act[1]
+    flight = n_act < 0.5
+    double = n_act > 1.5
+    lb = jnp.linalg.cholesky(_mm(bm, bm.T) + jnp.where(flight, 1.0, 0.0) * eye6)
+    v1 = solve_triangular(lb, bm, lower=True).T  # (12, 6) = B^T Lb^{-T}; swing rows exactly 0
+    # Double support: null(B) = span [I; -T], T = B_r^{-1} B_l, orthonormalised.
+    t = jnp.linalg.solve(jnp.where(double, b_r, eye6), b_l)
+    l2 = jnp.linalg.cholesky(eye6 + _mm(t.T, t))
+    v2_ds = solve_triangular(l2, jnp.concatenate([eye6, -t], axis=0).T, lower=True).T
+    # Single support: null(B) = the swing foot's coordinates, exactly.
+    v2_ss = jnp.where(act[0] > 0.5,
+                      jnp.concatenate([zero6, eye6], axis=0),
+                      jnp.concatenate([eye6, zero6], axis=0))
+    v2 = jnp.where(double, v2_ds, v2_ss)
+
+    f = solve_triangular(rs, _mm(bm, v1), lower=True)  # (6, 6)
+    hvec = solve_triangular(rs, bias[:N_BASE] + ru, lower=True)
+    l11 = jnp.linalg.cholesky(_mm(f.T, f) + eps * eye6)
+    z1s = solve_triangular(l11, _mm(f.T, hvec), lower=True)
+    zstar = jnp.concatenate([z1s, jnp.zeros((N_BASE,), dtype)])
+    q1 = solve_triangular(l11, v1.T, lower=True).T  # V1 L11^{-T}
+    qmat = jnp.concatenate([q1, v2 / jnp.sqrt(eps)], axis=1)  # (12, 12): w = Q z
+
+    # --- cone rows in z, unit-normalised; rows of an inactive foot are 0 z >= -1.
+    cone = cone_matrix(cfg.mu, cfg.foot_size, dtype)
+    cc = jnp.zeros((2 * N_CONE, 12), dtype)
+    cc = cc.at[:N_CONE, :6].set(cone).at[N_CONE:, 6:].set(cone)
+    row_on = jnp.repeat(act, N_CONE)
+    a_z = _mm(cc, qmat) * row_on[:, None]
+    a_n = a_z / _safe_norm(a_z, keepdims=True)
+    b_n = row_on - 1.0
+    scale = _safe_norm(zstar)
+    zs = zstar / scale
+
+    # --- 4. IPM (no gradient) -> active set -> exact solve (carries the gradient).
+    z_ipm, s_ipm, l_ipm, res = _ipm(jax.lax.stop_gradient(a_n), jax.lax.stop_gradient(b_n),
+                                     jax.lax.stop_gradient(zs), cfg.id_ipm_iters)
+    active = (l_ipm > s_ipm) & (row_on > 0.5)
+    z_pol, l_pol = _active_set_solve(a_n, zs, active)
+    tol = cfg.id_tol
+    slack_pol = _mm(a_n, z_pol) - b_n
+    polished = (jnp.all(slack_pol >= -tol) & jnp.all(l_pol >= -tol)
+                & jnp.all(jnp.isfinite(z_pol)))
+    z_val = jnp.where(polished, z_pol, z_ipm)
+    z_sol = z_pol + jax.lax.stop_gradient(z_val - z_pol)
+    comp = jnp.where(polished, jnp.max(jnp.abs(l_pol * slack_pol)), jnp.max(l_ipm * s_ipm))
+
+    w = _mm(qmat, scale * z_sol).reshape(2, 6) * act[:, None]
+
+    # --- back-substitute qdd and tau.
+    r = _mm(bm, w.reshape(12)) - bias[:N_BASE]
+    qdd = xu + _mm(gq, solve_triangular(rs, r - ru, lower=True))
+    tau_full = _mm(mass, qdd) + bias - _mm(jc.reshape(12, nv).T, w.reshape(12))
+    tau = tau_full[N_BASE:]
+
+    # --- status
+    fz = w[:, 2]
+    fz_ref = 1e-3 * jnp.abs(fz[0] + fz[1]) + 1e-9
+    viol = -jnp.einsum("rk,fk->fr", cone, w, precision=_HI)  # (2, 8)
+    cz = cone[:, 2]
+    rel = jnp.maximum(viol, 0.0) / (cz[None, :] * (jnp.abs(fz)[:, None] + fz_ref))
+    cone_violation = jnp.max(rel * act[:, None])
+    finite = jnp.all(jnp.isfinite(tau)) & jnp.all(jnp.isfinite(w))
+    ok = finite & (polished | ((res <= tol) & (comp <= tol)))
+    return IdSolution(tau=tau, qdd=qdd, wrench=w, cone_violation=cone_violation,
+                      complementarity=comp, ipm_residual=res, polished=polished, ok=ok)
