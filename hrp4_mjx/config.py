@@ -31,10 +31,17 @@ class ControllerConfig:
     lateral_offset: float = 0.1  # m, foot offset from the unicycle path
     plan_capacity: int = 64  # fixed number of footstep slots in a plan
 
-    # IS-MPC solver (fixed-iteration ADMM)
+    # IS-MPC solver (fixed-iteration ADMM, hrp4_mjx/qp.py). rho acts on the Ruiz-
+    # equilibrated box rows (the stability equality is eliminated exactly), so it is not
+    # comparable with an unscaled OSQP rho; tuned on closed-loop walking states (ismpc.py).
     mpc_zmp_weight: float = 100.0
-    mpc_admm_iters: int = 100
-    mpc_admm_rho: float = 10.0
+    mpc_admm_iters: int = 50
+    mpc_admm_rho: float = 0.05
+    mpc_admm_sigma: float = 1e-6
+    mpc_admm_alpha: float = 1.6  # over-relaxation, in (0, 2)
+    # "not converged" (the report's IS-MPC solver failure) when a residual exceeds these
+    mpc_primal_tol: float = 1e-3  # m: ZMP outside its box
+    mpc_dual_tol: float = 1e-2  # m/s: cost-gradient residual
 
     # Whole-body ID: task weights / gains (feet, com, torso, base, posture)
     w_feet: float = 1.0
@@ -54,6 +61,14 @@ class ControllerConfig:
     kd_posture: float = 1.0
     wrench_reg: float = 1e-6  # eps on ||wrench||^2
     id_ipm_iters: int = 12
+    # ID wrench QP (hrp4_mjx/wbc.py), in its unit-scaled coordinates: the exact active-set
+    # solve is kept if its slacks and multipliers are >= -id_tol * (1 + max multiplier);
+    # otherwise the IPM iterate is used, and the solution is flagged not ok unless the
+    # IPM residual and complementarity are <= id_ipm_tol.
+    id_tol: float = 1e-5
+    id_ipm_tol: float = 1e-4
+    # exact active-set solves after the IPM (each after the first re-derives the set)
+    id_polish_iters: int = 2
 
     # Kalman filter (per axis, state [c, c_dot, z]): Q = q I, R = diag(r)
     kf_q: float = 1.0
@@ -67,14 +82,20 @@ class ControllerConfig:
     def __post_init__(self):
         positive = dict(g=self.g, h=self.h, foot_size=self.foot_size, dt_s=self.dt_s,
                         mu=self.mu, mpc_admm_rho=self.mpc_admm_rho,
-                        wrench_reg=self.wrench_reg)
+                        mpc_admm_sigma=self.mpc_admm_sigma, mpc_primal_tol=self.mpc_primal_tol,
+                        mpc_dual_tol=self.mpc_dual_tol,
+                        wrench_reg=self.wrench_reg, id_tol=self.id_tol,
+                        id_ipm_tol=self.id_ipm_tol)
         for name, value in positive.items():
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"ControllerConfig.{name} must be a finite number > 0, got {value!r}")
         for name in ("ss_ticks", "ds_ticks", "horizon", "plan_capacity", "mpc_admm_iters",
-                     "id_ipm_iters"):
+                     "id_ipm_iters", "id_polish_iters"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"ControllerConfig.{name} must be an int >= 1, got {value!r}")
+        if not 0.0 < self.mpc_admm_alpha < 2.0:
+            raise ValueError(
+                f"ControllerConfig.mpc_admm_alpha must be in (0, 2), got {self.mpc_admm_alpha!r}")
         if self.step_height < 0:
             raise ValueError(f"ControllerConfig.step_height must be >= 0, got {self.step_height!r}")

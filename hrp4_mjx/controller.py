@@ -64,6 +64,7 @@ class TickInfo:
     single_support: jax.Array  # () bool
     mpc_primal_residual: jax.Array  # ()
     mpc_dual_residual: jax.Array  # ()
+    mpc_converged: jax.Array  # () bool (ismpc.not_converged negated)
     id_ok: jax.Array  # () bool
     tau: jax.Array  # (nu,) N*m
     finite: jax.Array  # () bool: physics state finite after the step
@@ -197,16 +198,28 @@ def _task_rows(ctrl: Controller, meas: kinematics.Measurement, kal_mean: jax.Arr
     return jnp.concatenate(jacs), jnp.concatenate(accs), jnp.concatenate(weights)
 
 
-def control_tick(ctrl: Controller, state: WalkerState) -> tuple[WalkerState, TickInfo]:
-    """Advances one robot by one control tick (= one physics step)."""
+@struct.dataclass
+class _Plan:
+    """Everything a tick decides before the ID solve (internal)."""
+
+    data: mjx.Data  # after fwd_position / fwd_velocity at the current state
+    meas: kinematics.Measurement
+    zmp: jax.Array
+    kalman: estimator.KalmanState
+    timing: plan_lib.StepTiming
+    mpc_out: ismpc.IsmpcOutput
+    mpc_warm: ismpc.IsmpcWarmStart
+    problem: wbc.IdProblem
+
+
+def _prepare(ctrl: Controller, state: WalkerState) -> _Plan:
+    """Measure, estimate, solve the IS-MPC, generate the swing, assemble the ID QP."""
     cfg, robot, m = ctrl.cfg, ctrl.robot, ctrl.robot.mjx_model
     cs = state.controller
-    data = state.data
-
     # force "sensors": contacts and forces of the last physics step
-    contact_points, contact_forces = kinematics.contact_forces_world(robot, data)
+    contact_points, contact_forces = kinematics.contact_forces_world(robot, state.data)
 
-    data = mjx.fwd_position(m, data)
+    data = mjx.fwd_position(m, state.data)
     data = mjx.fwd_velocity(m, data)
     meas = kinematics.measure(robot, data)
     zmp = kinematics.zmp_from_forces(contact_points, contact_forces, meas.com_pos,
@@ -232,11 +245,27 @@ def control_tick(ctrl: Controller, state: WalkerState) -> tuple[WalkerState, Tic
     problem = wbc.IdProblem(
         mass_matrix=meas.mass_matrix, bias=meas.bias, task_jac=task_jac, task_acc=task_acc,
         task_weight=task_weight, contact_jac=contact_jac, contact_active=contact_active)
-    sol = wbc.solve_id(problem, cfg)
+    return _Plan(data=data, meas=meas, zmp=zmp, kalman=kalman, timing=timing, mpc_out=mpc_out,
+                 mpc_warm=mpc_warm, problem=problem)
+
+
+def id_problem(ctrl: Controller, state: WalkerState) -> wbc.IdProblem:
+    """The ID QP the next tick would solve (for tests, benchmarks, oracles)."""
+    return _prepare(ctrl, state).problem
+
+
+def control_tick(ctrl: Controller, state: WalkerState) -> tuple[WalkerState, TickInfo]:
+    """Advances one robot by one control tick (= one physics step)."""
+    robot, m = ctrl.robot, ctrl.robot.mjx_model
+    cs = state.controller
+    pre = _prepare(ctrl, state)
+    meas, mpc_out, timing = pre.meas, pre.mpc_out, pre.timing
+    sol = wbc.solve_id(pre.problem, ctrl.cfg)
     limit = jnp.asarray(robot.torque_limit, jnp.float32)
     tau = jnp.clip(sol.tau, -limit, limit)
 
-    data = data.replace(ctrl=tau)
+    # the second half of mjx.step, on the Data the controller just read
+    data = pre.data.replace(ctrl=tau)
     data = mjx.fwd_actuation(m, data)
     data = mjx.fwd_acceleration(m, data)
     data = mjx_solver.solve(m, data)
@@ -246,15 +275,16 @@ def control_tick(ctrl: Controller, state: WalkerState) -> tuple[WalkerState, Tic
     torso_z = meas.torso_rot[:, 2]
     info = TickInfo(
         com_pos=meas.com_pos, com_vel=meas.com_vel, com_ref=mpc_out.com_pos,
-        zmp_measured=zmp, zmp_ref=mpc_out.zmp_pos,
+        zmp_measured=pre.zmp, zmp_ref=mpc_out.zmp_pos,
         sole_pos=meas.sole_pos,
         sole_yaw=jnp.arctan2(meas.sole_rot[:, 1, 0], meas.sole_rot[:, 0, 0]),
         torso_tilt=jnp.arccos(jnp.clip(torso_z[2], -1.0, 1.0)),
         step_index=timing.index, single_support=timing.single_support,
         mpc_primal_residual=mpc_out.primal_residual, mpc_dual_residual=mpc_out.dual_residual,
-        id_ok=sol.ok, tau=tau, finite=finite)
-    controller = cs.replace(tick=cs.tick + 1, kalman=kalman, mpc_warm=mpc_warm, zmp_measured=zmp,
-                            zmp_vel_command=mpc_out.zmp_vel)
+        mpc_converged=~ismpc.not_converged(ctrl.mpc, mpc_out), id_ok=sol.ok, tau=tau,
+        finite=finite)
+    controller = cs.replace(tick=cs.tick + 1, kalman=pre.kalman, mpc_warm=pre.mpc_warm,
+                            zmp_measured=pre.zmp, zmp_vel_command=mpc_out.zmp_vel)
     return WalkerState(data=data, controller=controller), info
 
 

@@ -49,18 +49,18 @@ class AdmmQP:
     a: jax.Array  # (m, n) original constraint matrix
     eq_pinv: jax.Array  # (n, m_e) A_eq^+ : x_eq = A_eq^+ b
     basis: jax.Array  # (n, n_r) orthonormal null-space basis Z of A_eq, pre-scaled by D
-    a_in_eq: jax.Array  # (m_i, n) A_in, to shift the inequality bounds by A_in x_eq
+    a_in: jax.Array  # (m_i, n) A_in, to shift the inequality bounds by A_in x_eq
     eq_mult: jax.Array  # (m_e, n) -(A_eq A_eq')^-1 A_eq: y_eq from stationarity
     step: jax.Array  # (n_r + m_i, n_r + m_i) fused iteration matrix, row-vector form
     q_step: jax.Array  # (n_r, n_r + m_i) maps scaled q to its part of [v_tilde, z_tilde]
     d_scale: jax.Array  # (n_r,) Ruiz variable scaling D (v = D v_bar)
     e_scale: jax.Array  # (m_i,) Ruiz row scaling E (z_bar = E z)
+    rho: jax.Array  # (m_i,) ADMM penalty per (scaled) inequality row
     cost_scale: float = struct.field(pytree_node=False)  # Ruiz cost scaling c
-    rho: jax.Array = None  # (m_i,) ADMM step per (scaled) inequality row
-    sigma: float = struct.field(pytree_node=False, default=1e-6)
-    alpha: float = struct.field(pytree_node=False, default=1.6)  # over-relaxation
-    eq_rows: tuple = struct.field(pytree_node=False, default=())  # static row indices
-    in_rows: tuple = struct.field(pytree_node=False, default=())
+    sigma: float = struct.field(pytree_node=False)
+    alpha: float = struct.field(pytree_node=False)  # over-relaxation
+    eq_rows: tuple = struct.field(pytree_node=False)  # static row indices
+    in_rows: tuple = struct.field(pytree_node=False)
 
 
 @struct.dataclass
@@ -158,7 +158,7 @@ def make_admm_qp(p, a, *, eq_rows=(), rho=0.1, sigma=1e-6, alpha=1.6, ruiz_iters
     f32 = lambda v: jnp.asarray(v, jnp.float32)
     return AdmmQP(
         p=f32(p), a=f32(a), eq_pinv=f32(eq_pinv), basis=f32(basis * d[None, :]),
-        a_in_eq=f32(a_in), eq_mult=f32(eq_mult), step=f32(step), q_step=f32(q_step),
+        a_in=f32(a_in), eq_mult=f32(eq_mult), step=f32(step), q_step=f32(q_step),
         d_scale=f32(d), e_scale=f32(e), cost_scale=float(c), rho=f32(rho_v),
         sigma=float(sigma), alpha=float(alpha), eq_rows=eq_rows, in_rows=in_rows)
 
@@ -174,29 +174,29 @@ def _mm(x, mat):
     return jnp.matmul(x, mat, precision=HIGHEST)
 
 
-def solve(qp: AdmmQP, q, l, u, warm: AdmmState, iters: int) -> tuple[AdmmState, AdmmInfo]:
+def solve(qp: AdmmQP, q, lower, upper, warm: AdmmState, iters: int) -> tuple[AdmmState, AdmmInfo]:
     """Runs `iters` (static) ADMM iterations from `warm`.
 
     Args:
-      q: (..., n) linear cost; l, u: (..., m) bounds (equality rows: l = u = b; only l
-        is read for them). Use +-inf-free bounds (a large finite value if a row is
-        one-sided): the clip and the residuals are computed in float32.
+      q: (..., n) linear cost.
+      lower, upper: (..., m) bounds l, u; +-inf is allowed (one-sided rows). Equality
+        rows must have l = u = b; only l is read for them.
       warm: iterate to start from (original coordinates), e.g. the previous solution.
     Returns:
       the final iterate (x feasible for the equality rows to rounding) and residuals.
     """
     eq, ineq = list(qp.eq_rows), list(qp.in_rows)
     q = jnp.asarray(q, jnp.float32)
-    l = jnp.asarray(l, jnp.float32)
-    u = jnp.asarray(u, jnp.float32)
-    b = l[..., eq]
+    lower = jnp.asarray(lower, jnp.float32)
+    upper = jnp.asarray(upper, jnp.float32)
+    b = lower[..., eq]
     x_eq = _mm(b, qp.eq_pinv.T)  # (..., n)
-    shift = _mm(x_eq, qp.a_in_eq.T)  # (..., m_i) A_in x_eq
+    shift = _mm(x_eq, qp.a_in.T)  # (..., m_i) A_in x_eq
     e, rho, c = qp.e_scale, qp.rho, qp.cost_scale
     # scaled reduced problem: v = D v_bar, z_bar = E (z - A_in x_eq), y_bar = c y / E
     q_bar = c * _mm(q + _mm(x_eq, qp.p), qp.basis)  # c D Z'(P x_eq + q); P symmetric
-    l_bar = e * (l[..., ineq] - shift)
-    u_bar = e * (u[..., ineq] - shift)
+    l_bar = e * (lower[..., ineq] - shift)
+    u_bar = e * (upper[..., ineq] - shift)
     d2 = qp.d_scale * qp.d_scale
     v_bar = _mm(warm.x - x_eq, qp.basis) / d2  # Z' (x - x_eq) / D, Z orthonormal
     z_bar = e * (warm.z[..., ineq] - shift)

@@ -37,6 +37,9 @@ INITIAL_POSTURE_DEG = {
 }
 
 
+INITIAL_PENETRATION_M = 1e-3
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Robot:
     """Static description of the robot. Index arrays are NumPy (static under jit)."""
@@ -90,6 +93,11 @@ def initial_qpos(model: mujoco.MjModel) -> np.ndarray:
     soles = [_id(model, mujoco.mjtObj.mjOBJ_SITE, s) for s in (LEFT_SOLE_SITE, RIGHT_SOLE_SITE)]
     midpoint = data.site_xpos[soles].mean(axis=0)
     qpos[0:3] -= midpoint
+    # start with the soles pressed into the floor by the soft contact's static
+    # penetration, so the contacts carry the weight from the first physics step
+    # (at exactly zero distance MuJoCo's contact rows are inactive and the robot would
+    # drop for one step while the ID assumes support)
+    qpos[2] -= INITIAL_PENETRATION_M
     return qpos
 
 

@@ -82,17 +82,19 @@ class IdSolution:
     qdd:             (nv,) generalized accelerations.
     wrench:          (2, 6) sole-frame wrenches [left, right], [f (N), m (N*m)] about the
                      sole sites; exactly 0 for an inactive foot.
-    cone_violation:  () max over active cone rows of the relative violation
-                     max(0, -c.w) / (c_fz * (f_z + 1e-3 * |f_z,total| + 1e-9)), c_fz = d for
-                     CoP rows, mu for friction rows: 1e-4 means the CoP leaves the box, or
-                     the tangential force leaves the pyramid, by 1e-4 of its half-size.
+    cone_violation:  () max over active cone rows of the QP solution's relative violation
+                     max(0, -c.w) / (c_fz * (|f_z,left| + |f_z,right|)), c_fz = d for CoP
+                     rows, mu for friction rows, *before* the final clean-up clip (the
+                     returned wrench satisfies the rows to rounding): 1e-4 means a CoP
+                     out of its box by 1e-4 of the half-size at full body load.
     complementarity: () max_i lambda_i * slack_i of the accepted wrench QP iterate, in the
                      unit-scaled coordinates (0 up to rounding for the active-set solve).
     ipm_residual:    () max primal/dual residual of the last interior-point iterate (scaled).
     polished:        () bool, the exact active-set solve was accepted.
-    ok:              () bool, a usable solution: finite and either polished or an
+    ok:              () bool, a usable solution: finite, and either polished or an
                      interior-point iterate with residual and complementarity below
-                     cfg.id_tol. False = "ID infeasible" for the caller.
+                     cfg.id_ipm_tol. False = "ID infeasible" for the caller (the QP itself
+                     is always feasible: w = 0 meets the cones, the tasks are soft).
     """
 
     tau: jax.Array
@@ -141,45 +143,46 @@ def _max_step(v, dv):
 def _ipm(a, b, zstar, iters: int):
     """Mehrotra predictor-corrector IPM for min 1/2||z - z*||^2 s.t. a z >= b.
 
-    a (m, n) with unit rows (or zero rows with b = -1: always inactive), b (m,), z* (n,)
-    with |z*| ~ 1. Returns (z, slack, lambda, residual). Fixed iteration count; the
-    Newton system is the primal normal-equation form (I + A^T D A) (n x n, Cholesky).
+    a (m, n), b (m,), z* (n,), scaled so slacks and multipliers are O(1). Zero rows
+    with b = -1 are always inactive. Returns (z, slack, lambda, residual).
+
+    Newton steps are solved in constraint space, (A A^T + S/Lambda) dlambda = rhs
+    (m x m, Cholesky; dz = -r_d + A^T dlambda): as the iterates converge, S/Lambda goes
+    to 0 on active rows (leaving the well-conditioned A_act A_act^T) and to infinity on
+    inactive ones (a benign diagonal), whereas the primal form I + A^T (Lambda/S) A
+    loses all float32 digits once Lambda/S passes ~1e6. S/Lambda is floored at
+    100 * machine eps so that dependent active rows (an unloaded foot: its 8 rows span
+    5 dimensions) leave the matrix Cholesky-safe; the floor only makes the step
+    slightly inexact (the residuals stay exact), so convergence continues.
     """
-    n, m = a.shape[1], a.shape[0]
+    m = a.shape[0]
     dtype = a.dtype
-    eye = jnp.eye(n, dtype=dtype)
-    # D = lambda / slack is capped so I + A^T D A stays Cholesky-safe in float32; past
-    # the cap the step is an inexact Newton step (residuals are still exact) and the
-    # active-set solve supplies the final digits.
-    d_max = 1.0 / (100.0 * jnp.finfo(dtype).eps)
-
-    def newton(z, s, lam):
-        rd = z - zstar - _mm(a.T, lam)
-        rp = _mm(a, z) - s - b
-        dmat = jnp.minimum(lam / s, d_max)
-        k = eye + _mm(a.T * dmat, a)
-        chol = jnp.linalg.cholesky(k)
-
-        def solve(rc):
-            rhs = -rd + _mm(a.T, (rc - lam * rp) / s)
-            dz = cho_solve((chol, True), rhs)
-            ds = _mm(a, dz) + rp
-            dlam = (rc - lam * ds) / s
-            return dz, ds, dlam
-
-        return rd, rp, solve
+    finfo = jnp.finfo(dtype)
+    gram = _mm(a, a.T)
+    floor = 100.0 * finfo.eps
+    cap = 1.0 / (100.0 * finfo.eps) ** 2  # keeps S/Lambda finite when lambda underflows
 
     def body(carry, _):
         z, s, lam = carry
-        _, _, solve = newton(z, s, lam)
+        rd = z - zstar - _mm(a.T, lam)
+        rp = _mm(a, z) - s - b
+        inv_lam = 1.0 / jnp.maximum(lam, finfo.tiny)
+        chol = jnp.linalg.cholesky(gram + jnp.diag(jnp.clip(s * inv_lam, floor, cap)))
+        base = _mm(a, rd) - rp
+
+        def solve(rc):
+            dlam = cho_solve((chol, True), base + rc * inv_lam)
+            dz = -rd + _mm(a.T, dlam)
+            ds = _mm(a, dz) + rp
+            return dz, ds, dlam
+
         mu = jnp.dot(s, lam) / m
         dz_a, ds_a, dl_a = solve(-s * lam)
         alpha_a = jnp.minimum(_max_step(s, ds_a), _max_step(lam, dl_a))
         mu_a = jnp.dot(s + alpha_a * ds_a, lam + alpha_a * dl_a) / m
-        sigma = (mu_a / mu) ** 3
+        sigma = (mu_a / jnp.maximum(mu, finfo.tiny)) ** 3
         dz, ds, dl = solve(-s * lam - ds_a * dl_a + sigma * mu)
         alpha = 0.99 * jnp.minimum(_max_step(s, ds), _max_step(lam, dl))
-        alpha = jnp.minimum(alpha, 1.0)
         return (z + alpha * dz, s + alpha * ds, lam + alpha * dl), None
 
     init = (zstar, jnp.ones((m,), dtype), jnp.ones((m,), dtype))
@@ -203,7 +206,7 @@ def _active_set_solve(a, zstar, active, refine: int = 3):
     act = active.astype(dtype)
     gram = _mm(a, a.T) * act[:, None] * act[None, :]
     gram_exact = gram + jnp.diag(1.0 - act)
-    delta = jnp.sqrt(jnp.finfo(dtype).eps) * 1e-2
+    delta = 1000.0 * jnp.finfo(dtype).eps
     chol = jnp.linalg.cholesky(gram_exact + delta * jnp.eye(m, dtype=dtype))
     rhs = -act * _mm(a, zstar)
     lam = cho_solve((chol, True), rhs)
@@ -211,6 +214,53 @@ def _active_set_solve(a, zstar, active, refine: int = 3):
         lam = lam + cho_solve((chol, True), rhs - _mm(gram_exact, lam))
     lam = lam * act
     return zstar + _mm(a.T, lam), lam
+
+
+def _polish(a_n, qmat, zs, active, mu: float, d: float):
+    """Exact solve on the active set identified by the IPM, with its dual check.
+
+    a_n (16, 12) unit cone rows in z, qmat (12, 12) (w = Q z), zs (12,), active (16,) bool.
+    Returns z (12,), lambda (16,) and dual_ok(tol_abs, tol_rel) -> bool (multipliers of
+    loaded feet >= -tol_abs; unloaded feet: the dual-cone margin >= -tol_rel * |nu|_1).
+
+    With f_z > 0 a foot has at most 4 active rows, all independent; an opposite pair
+    (e.g. m_x <= d f_z and -m_x <= d f_z) active at once means the foot is unloaded
+    (f_z = 0: all 8 rows active but spanning only 5 dimensions, multipliers
+    non-unique). Such a foot's 8 rows are replaced by the 5 independent equalities
+    f_x = f_y = f_z = m_x = m_y = 0, and its dual feasibility becomes membership of their
+    multiplier nu (w units) in the dual of the friction/CoP cone, whose extreme rays are
+    (+-mu, +-mu, 1, +-d, +-d): nu_fz >= mu (|nu_fx| + |nu_fy|) + d (|nu_mx| + |nu_my|).
+    """
+    dtype = a_n.dtype
+    act8 = active.reshape(2, 4, 2)
+    unloaded = jnp.any(act8[..., 0] & act8[..., 1], axis=-1)  # (2,)
+    # rows of Q for (f_x, f_y, f_z, m_x, m_y) of each foot, unit-normalised, padded to 8
+    q5 = qmat.reshape(2, 6, -1)[:, :5]
+    n5 = _safe_norm(q5, keepdims=True)
+    eq = jnp.concatenate([q5 / n5, jnp.zeros((2, 3, qmat.shape[1]), dtype)], axis=1)
+    rows = jnp.where(unloaded[:, None, None], eq, a_n.reshape(2, 8, -1)).reshape(16, -1)
+    eq_mask = jnp.asarray([True] * 5 + [False] * 3)
+    mask = jnp.where(unloaded[:, None], eq_mask[None, :], active.reshape(2, 8)).reshape(16)
+    z, lam = _active_set_solve(rows, zs, mask)
+
+    def dual_ok(tol_abs, tol_rel):
+        lam2 = lam.reshape(2, 8)
+        loaded_ok = jnp.all(lam2 >= -tol_abs, axis=1)
+        nu = lam2[:, :5] / n5[..., 0]  # multipliers of the w-space equalities
+        margin = nu[:, 2] - mu * (jnp.abs(nu[:, 0]) + jnp.abs(nu[:, 1])) \
+            - d * (jnp.abs(nu[:, 3]) + jnp.abs(nu[:, 4]))
+        unloaded_ok = margin >= -tol_rel * jnp.sum(jnp.abs(nu), axis=1)
+        return jnp.all(jnp.where(unloaded, unloaded_ok, loaded_ok))
+
+    return z, lam, dual_ok
+
+
+def _clip_to_cone(w, mu: float, d: float):
+    """Clip (2, 6) sole wrenches into f_z >= 0, |m_x|, |m_y| <= d f_z, |f_x|, |f_y| <= mu f_z."""
+    fz = jnp.maximum(w[:, 2], 0.0)
+    fxy = jnp.clip(w[:, 0:2], -mu * fz[:, None], mu * fz[:, None])
+    mxy = jnp.clip(w[:, 3:5], -d * fz[:, None], d * fz[:, None])
+    return jnp.concatenate([fxy, fz[:, None], mxy, w[:, 5:6]], axis=1)
 
 
 def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
@@ -276,23 +326,51 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     a_z = _mm(cc, qmat) * row_on[:, None]
     a_n = a_z / _safe_norm(a_z, keepdims=True)
     b_n = row_on - 1.0
-    scale = _safe_norm(zstar)
+    # Scale so the slacks of z* (and hence the multipliers) are O(1): in double support
+    # the rows are dominated by the internal-force block z2 (1/sqrt(eps) in Q), so
+    # |A z*| << |z*| and scaling by |z*| would leave eps-level multipliers.
+    scale = _safe_norm(_mm(a_n, zstar)) + jnp.finfo(dtype).eps * _safe_norm(zstar)
     zs = zstar / scale
 
     # --- 4. IPM (no gradient) -> active set -> exact solve (carries the gradient).
     z_ipm, s_ipm, l_ipm, res = _ipm(jax.lax.stop_gradient(a_n), jax.lax.stop_gradient(b_n),
                                      jax.lax.stop_gradient(zs), cfg.id_ipm_iters)
     active = (l_ipm > s_ipm) & (row_on > 0.5)
-    z_pol, l_pol = _active_set_solve(a_n, zs, active)
-    tol = cfg.id_tol
+    # Primal-dual active-set corrections (no gradient): in float32 the IPM can leave a
+    # weakly inactive row marked active with a small negative multiplier; re-deriving
+    # the set from the exact solve (active iff lambda > slack, the IPM's own rule)
+    # drops it. An unloaded foot (opposite pair active) keeps its set.
+    sg = jax.lax.stop_gradient
+    for _ in range(cfg.id_polish_iters - 1):
+        z_k, l_k, _ = _polish(sg(a_n), sg(qmat), sg(zs), active, cfg.mu, 0.5 * cfg.foot_size)
+        slack_k = _mm(sg(a_n), z_k) - sg(b_n)
+        act8 = active.reshape(2, 4, 2)
+        unloaded = jnp.repeat(jnp.any(act8[..., 0] & act8[..., 1], axis=-1), N_CONE)
+        active = jnp.where(unloaded, active, (l_k > slack_k) & (row_on > 0.5))
+    # Acceptance tolerances are relative to the multiplier size: nearly parallel active
+    # rows (the two feet's CoP rows seen through the internal-force coordinates) give
+    # multipliers ~1e2 at unit slack scale, and float32 rounding in the solve scales
+    # with them.
+    z_pol, l_pol, dual_ok = _polish(a_n, qmat, zs, active, cfg.mu, 0.5 * cfg.foot_size)
     slack_pol = _mm(a_n, z_pol) - b_n
-    polished = (jnp.all(slack_pol >= -tol) & jnp.all(l_pol >= -tol)
+    tol_pol = cfg.id_tol * (1.0 + jnp.max(jnp.abs(l_pol)))
+    polished = (jnp.all(slack_pol >= -tol_pol) & dual_ok(tol_pol, cfg.id_tol)
                 & jnp.all(jnp.isfinite(z_pol)))
     z_val = jnp.where(polished, z_pol, z_ipm)
     z_sol = z_pol + jax.lax.stop_gradient(z_val - z_pol)
     comp = jnp.where(polished, jnp.max(jnp.abs(l_pol * slack_pol)), jnp.max(l_ipm * s_ipm))
+    # Fallback acceptance is absolute: the IPM iterate's torque error follows its
+    # complementarity (measured: <= ~0.3 N*m at 1e-4, 1-4 N*m at 1e-3).
+    ipm_converged = (res <= cfg.id_ipm_tol) & (jnp.max(l_ipm * s_ipm) <= cfg.id_ipm_tol)
 
-    w = _mm(qmat, scale * z_sol).reshape(2, 6) * act[:, None]
+    w_qp = _mm(qmat, scale * z_sol).reshape(2, 6) * act[:, None]
+    # Feasibility clean-up: rounding in w = Q z (Q carries 1/sqrt(eps)) leaves the cone
+    # rows satisfied only to ~1e-6 of the internal-force size, which is a large fraction
+    # of a lightly loaded foot's f_z. Clipping to the (box-shaped, given f_z) cone moves
+    # w by that rounding amount only, and qdd and tau below are recomputed from the
+    # clipped w, so the dynamics stay exact. On active constraints the clip's derivative
+    # is the linearised constraint, as the active-set solve's is.
+    w = _clip_to_cone(w_qp, cfg.mu, 0.5 * cfg.foot_size)
 
     # --- back-substitute qdd and tau.
     r = _mm(bm, w.reshape(12)) - bias[:N_BASE]
@@ -300,14 +378,13 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     tau_full = _mm(mass, qdd) + bias - _mm(jc.reshape(12, nv).T, w.reshape(12))
     tau = tau_full[N_BASE:]
 
-    # --- status
-    fz = w[:, 2]
-    fz_ref = 1e-3 * jnp.abs(fz[0] + fz[1]) + 1e-9
-    viol = -jnp.einsum("rk,fk->fr", cone, w, precision=_HI)  # (2, 8)
-    cz = cone[:, 2]
-    rel = jnp.maximum(viol, 0.0) / (cz[None, :] * (jnp.abs(fz)[:, None] + fz_ref))
+    # --- status (cone violation of the QP solution before the clean-up clip, relative to
+    # the total normal force: a lightly loaded foot's rounding is judged at body scale)
+    viol = -jnp.einsum("rk,fk->fr", cone, w_qp, precision=_HI)  # (2, 8)
+    load = jnp.sum(jnp.abs(w_qp[:, 2])) + 1e-9
+    rel = jnp.maximum(viol, 0.0) / (cone[:, 2][None, :] * load)
     cone_violation = jnp.max(rel * act[:, None])
     finite = jnp.all(jnp.isfinite(tau)) & jnp.all(jnp.isfinite(w))
-    ok = finite & (polished | ((res <= tol) & (comp <= tol)))
+    ok = finite & (polished | ipm_converged)
     return IdSolution(tau=tau, qdd=qdd, wrench=w, cone_violation=cone_violation,
                       complementarity=comp, ipm_residual=res, polished=polished, ok=ok)

@@ -14,6 +14,13 @@
     geoms that collide, and only with the floor (contype 1 / conaffinity 0 against a
     floor of conaffinity 1), so MJX runs exactly two box-plane collision tests.
   * Torque actuators (motor, gear 1) on every joint, clamped to the reference limits.
+  * Joint armature 0.1 kg*m^2: the reflected rotor inertia of geared joints, which the
+    reference figures do not give. It is needed: with the light feet of this model
+    (the reference's 1 kg*m^2 placeholder sole inertia removed), explicit Euler at
+    dt = 0.01 s goes unstable at the first touch-down under inverse-dynamics torques
+    (measured: the robot blows up ~5 ticks after the first landing without armature,
+    walks with it). The ID reads the mass matrix from MJX, so it includes the
+    armature: the controller's model and the simulated robot agree.
 -->
 <mujoco model="hrp4">
   <compiler angle="radian" autolimits="true"/>
@@ -33,7 +40,7 @@
 
   <default>
     <default class="hrp4">
-      <joint limited="true" damping="0" armature="0"/>
+      <joint limited="true" damping="0" armature="0.1"/>
       <motor ctrllimited="true"/>
       <default class="visual">
         <geom type="capsule" contype="0" conaffinity="0" group="1" density="0" rgba="0.75 0.75 0.8 1"/>

@@ -168,7 +168,7 @@ def _leg_ik(model, data, qpos, targets, iters=50):
 
 
 def make_problems(n: int, seed: int = 0, model: mujoco.MjModel | None = None,
-                  flat_contacts: bool = True):
+                  flat_contacts: bool = True, acc_scale: float = 1.0):
     """n random ID problems near the walking posture, stacked (leading axis n), float64.
 
     Modes cycle double support, left support (right swing), double, right support, so
@@ -184,7 +184,8 @@ def make_problems(n: int, seed: int = 0, model: mujoco.MjModel | None = None,
     less realistic double-support problems) and the velocity is not projected.
     Task accelerations: CoM U(+-1) m/s^2 in x, y and U(+-0.3) in z; swing foot U(+-2)
     m/s^2 linear and U(+-1) rad/s^2 angular; support feet U(+-0.05) / U(+-0.1); torso
-    and base angular U(+-0.5) rad/s^2; posture U(+-2) rad/s^2.
+    and base angular U(+-0.5) rad/s^2; posture U(+-2) rad/s^2; all times acc_scale
+    (e.g. 4 for push-recovery-like demands that saturate the CoP and unload feet).
     """
     model = load_model() if model is None else model
     data = mujoco.MjData(model)
@@ -249,6 +250,7 @@ def make_problems(n: int, seed: int = 0, model: mujoco.MjModel | None = None,
             base=rng.uniform(-0.5, 0.5, 3),
             posture=rng.uniform(-2.0, 2.0, len(POSTURE_JOINTS)),
         )
+        parts = {k: acc_scale * v for k, v in parts.items()}
         probs.append(build_problem(model, data, parts, active))
     return {k: np.stack([p[k] for p in probs]) for k in probs[0]}
 
