@@ -80,9 +80,13 @@ def cmd_bench(args) -> int:
     from hrp4_mjx import bench
 
     os.makedirs(args.out, exist_ok=True)
-    result = bench.run_bench(args.num_envs, args.ticks, log=lambda s: print(s, file=sys.stderr, flush=True))
-    with open(os.path.join(args.out, "bench.json"), "w") as f:
-        json.dump(result, f, indent=2)
+    def write(result):  # after every batch size, so a cut-off run keeps what it measured
+        with open(os.path.join(args.out, "bench.json"), "w") as f:
+            json.dump(result, f, indent=2)
+
+    result = bench.run_bench(args.num_envs, args.ticks, log=lambda s: print(s, file=sys.stderr, flush=True),
+                             on_row=write)
+    write(result)
     print(json.dumps(result, indent=2))
     return 0
 

@@ -38,7 +38,7 @@ def _batched(tree, batch: int):
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), tree)
 
 
-def run_bench(batch_sizes, ticks: int, log=print) -> dict:
+def run_bench(batch_sizes, ticks: int, log=print, on_row=None) -> dict:
     robot = load_robot()
     ctrl = ctl.make_controller(robot)
     plan = ctl.build_plan(ctrl, "straight")
@@ -98,12 +98,18 @@ def run_bench(batch_sizes, ticks: int, log=print) -> dict:
         log(f"[bench] B={batch}: {row['control_ticks_per_s']:.0f} ticks/s, mjx.step "
             f"{row['mjx_step_steps_per_s']:.0f} steps/s, split {row['time_per_tick_ms']}")
         results.append(row)
+        if on_row:
+            on_row(_summary(results))
+    return _summary(results)
+
+
+def _summary(results) -> dict:
     return {
         "device": str(jax.devices()[0].device_kind),
         "platform": jax.default_backend(),
         "jax_version": jax.__version__,
         "reference_cpu_tick_s": REFERENCE_CPU_TICK_S,
-        "results": results,
+        "results": list(results),
     }
 
 

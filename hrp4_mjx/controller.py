@@ -199,11 +199,15 @@ def _task_rows(ctrl: Controller, meas: kinematics.Measurement, kal_mean: jax.Arr
 
 
 @struct.dataclass
-class _Plan:
-    """Everything a tick decides before the ID solve (internal)."""
+class TickTrace:
+    """Everything a tick decided before the ID solve: the solvers' exact inputs, so tests
+    and benchmarks can replay them against oracles (`control_tick_traced`)."""
 
     data: mjx.Data  # after fwd_position / fwd_velocity at the current state
     meas: kinematics.Measurement
+    mpc_x0: jax.Array  # (3, 3) IS-MPC initial state (the Kalman estimate)
+    mpc_centres: jax.Array  # (3, N) moving-constraint centres
+    mpc_warm_in: ismpc.IsmpcWarmStart
     zmp: jax.Array
     kalman: estimator.KalmanState
     timing: plan_lib.StepTiming
@@ -212,7 +216,7 @@ class _Plan:
     problem: wbc.IdProblem
 
 
-def _prepare(ctrl: Controller, state: WalkerState) -> _Plan:
+def _prepare(ctrl: Controller, state: WalkerState) -> TickTrace:
     """Measure, estimate, solve the IS-MPC, generate the swing, assemble the ID QP."""
     cfg, robot, m = ctrl.cfg, ctrl.robot, ctrl.robot.mjx_model
     cs = state.controller
@@ -245,8 +249,9 @@ def _prepare(ctrl: Controller, state: WalkerState) -> _Plan:
     problem = wbc.IdProblem(
         mass_matrix=meas.mass_matrix, bias=meas.bias, task_jac=task_jac, task_acc=task_acc,
         task_weight=task_weight, contact_jac=contact_jac, contact_active=contact_active)
-    return _Plan(data=data, meas=meas, zmp=zmp, kalman=kalman, timing=timing, mpc_out=mpc_out,
-                 mpc_warm=mpc_warm, problem=problem)
+    return TickTrace(data=data, meas=meas, mpc_x0=kalman.mean, mpc_centres=centres,
+                     mpc_warm_in=cs.mpc_warm, zmp=zmp, kalman=kalman, timing=timing,
+                     mpc_out=mpc_out, mpc_warm=mpc_warm, problem=problem)
 
 
 def id_problem(ctrl: Controller, state: WalkerState) -> wbc.IdProblem:
@@ -256,6 +261,12 @@ def id_problem(ctrl: Controller, state: WalkerState) -> wbc.IdProblem:
 
 def control_tick(ctrl: Controller, state: WalkerState) -> tuple[WalkerState, TickInfo]:
     """Advances one robot by one control tick (= one physics step)."""
+    state, info, _ = control_tick_traced(ctrl, state)
+    return state, info
+
+
+def control_tick_traced(ctrl: Controller, state: WalkerState):
+    """`control_tick` that also returns its TickTrace (unused outputs are pruned by XLA)."""
     robot, m = ctrl.robot, ctrl.robot.mjx_model
     cs = state.controller
     pre = _prepare(ctrl, state)
@@ -285,7 +296,7 @@ def control_tick(ctrl: Controller, state: WalkerState) -> tuple[WalkerState, Tic
         finite=finite)
     controller = cs.replace(tick=cs.tick + 1, kalman=pre.kalman, mpc_warm=pre.mpc_warm,
                             zmp_measured=pre.zmp, zmp_vel_command=mpc_out.zmp_vel)
-    return WalkerState(data=data, controller=controller), info
+    return WalkerState(data=data, controller=controller), info, pre
 
 
 def _sole_frame(sole_rot: jax.Array) -> jax.Array:

@@ -154,7 +154,7 @@ def _leg_ik(model, data, qpos, targets, iters=50):
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
         err, jac = [], []
-        for site, (pos, rot) in zip(SOLE_SITES, targets):
+        for site, (pos, rot) in zip(SOLE_SITES, targets, strict=True):
             sid = model.site(site).id
             jp, jr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
             mujoco.mj_jacSite(model, data, jp, jr, sid)

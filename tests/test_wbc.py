@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import os
 
+import id_oracle as oracle
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import id_oracle as oracle
 from hrp4_mjx import ControllerConfig
 from hrp4_mjx.wbc import IdProblem, cone_matrix, solve_id
 
