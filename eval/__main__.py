@@ -18,7 +18,7 @@ def _plan_arg(text: str):
         try:
             return [tuple(v) for v in json.loads(text)]
         except (json.JSONDecodeError, TypeError) as e:
-            raise argparse.ArgumentTypeError(f"--plan {text!r} is not a JSON list of triples: {e}")
+            raise argparse.ArgumentTypeError(f"--plan {text!r} is not a JSON list of triples: {e}") from e
     return text
 
 
@@ -26,7 +26,7 @@ def _int_list(text: str):
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated ints, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected comma-separated ints, got {text!r}") from None
     if not values or min(values) < 1:
         raise argparse.ArgumentTypeError(f"batch sizes must be ints >= 1, got {text!r}")
     return values
@@ -36,7 +36,7 @@ def _floats3(text: str):
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected fx,fy,fz, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected fx,fy,fz, got {text!r}") from None
     if len(values) != 3:
         raise argparse.ArgumentTypeError(f"expected 3 comma-separated numbers, got {text!r}")
     return values
@@ -44,7 +44,8 @@ def _floats3(text: str):
 
 def cmd_walk(args) -> int:
     from eval import plots
-    from hrp4_mjx import controller as ctl, walk
+    from hrp4_mjx import controller as ctl
+    from hrp4_mjx import walk
     from hrp4_mjx.robot import load_robot
 
     opts = walk.WalkOptions(plan=args.plan, num_envs=args.num_envs, slope_x_deg=args.slope_x_deg,

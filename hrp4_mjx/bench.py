@@ -18,7 +18,8 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from hrp4_mjx import controller as ctl, ismpc, wbc
+from hrp4_mjx import controller as ctl
+from hrp4_mjx import ismpc, wbc
 from hrp4_mjx.robot import load_robot
 
 REFERENCE_CPU_TICK_S = 2.5e-3  # reference controller, one CPU core (shared/reference/README)

@@ -21,7 +21,8 @@ from flax import struct
 from mujoco import mjx
 from mujoco.mjx._src import solver as mjx_solver
 
-from hrp4_mjx import estimator, ismpc, kinematics, plan as plan_lib, swing, wbc
+from hrp4_mjx import estimator, ismpc, kinematics, swing, wbc
+from hrp4_mjx import plan as plan_lib
 from hrp4_mjx.config import ControllerConfig
 from hrp4_mjx.robot import Robot
 

@@ -20,7 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hrp4_mjx import controller as ctl, disturbances, plan as plan_lib
+from hrp4_mjx import controller as ctl
+from hrp4_mjx import disturbances
+from hrp4_mjx import plan as plan_lib
 
 FALL_COM_DROP_M = 0.15
 FALL_TILT_RAD = 0.5

@@ -77,7 +77,7 @@ def test_model_structure(robot):
     for k in range(m.nu):
         assert m.jnt_dofadr[m.actuator_trnid[k, 0]] == 6 + k
     limits = dict(zip([mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, k) for k in range(m.nu)],
-                      m.actuator_ctrlrange[:, 1]))
+                      m.actuator_ctrlrange[:, 1], strict=True))
     assert limits["R_KNEE_P"] == pytest.approx(242.76)
     assert limits["NECK_P"] == pytest.approx(12.4)
     # only the two sole boxes collide, with the floor only

@@ -12,7 +12,8 @@ import pytest
 from id_oracle import solve_oracle
 from test_ismpc import oracle_axis
 
-from hrp4_mjx import controller as ctl, walk
+from hrp4_mjx import controller as ctl
+from hrp4_mjx import walk, wbc
 from hrp4_mjx.robot import load_robot
 
 TRACE_TICKS = 700  # initial double support + 5 steps: lift-offs, swings, touch-downs
@@ -82,7 +83,6 @@ def test_id_matches_exact_qp_on_walk_states(ctrl, traced):
     cfg = ctrl.cfg
     limit = ctrl.robot.torque_limit
     errors, rel_limit, singles = [], [], []
-    from hrp4_mjx import wbc
     solve = jax.jit(lambda p: wbc.solve_id(p, cfg))
     for b in range(len(PLANS)):
         for t in range(0, TRACE_TICKS, 7):
@@ -90,7 +90,7 @@ def test_id_matches_exact_qp_on_walk_states(ctrl, traced):
                  for k in ("mass_matrix", "bias", "task_jac", "task_acc", "task_weight", "contact_jac",
                            "contact_active")}
             exact = solve_oracle(p, cfg.mu, cfg.foot_size, cfg.wrench_reg)
-            sol = solve(jax.tree_util.tree_map(lambda x: x[b, t], keep["problem"]))
+            sol = solve(jax.tree_util.tree_map(lambda x, b=b, t=t: x[b, t], keep["problem"]))
             err = np.abs(np.asarray(sol.tau) - exact["tau"])
             errors.append(err)
             rel_limit.append(np.max(err / limit))
