@@ -25,7 +25,10 @@ def tilted_gravity(g: float, tilt_x: jax.Array, tilt_y: jax.Array) -> jax.Array:
 def slope_wrench(robot: Robot, g: float, tilt_x: jax.Array, tilt_y: jax.Array) -> jax.Array:
     """(nbody, 6) xfrc_applied rows m_i (g' - g) for a tilted floor."""
     mass = jnp.asarray(robot.mj_model.body_mass, jnp.float32)
-    delta = tilted_gravity(g, tilt_x, tilt_y) - jnp.array([0.0, 0.0, -g])
+    tilt_x, tilt_y = jnp.asarray(tilt_x, jnp.float32), jnp.asarray(tilt_y, jnp.float32)
+    # z: g (1 - cos tx cos ty), written without the float32 cancellation of 1 - cos
+    one_minus = 2 * jnp.sin(tilt_x / 2) ** 2 + jnp.cos(tilt_x) * 2 * jnp.sin(tilt_y / 2) ** 2
+    delta = jnp.stack([-g * jnp.sin(tilt_y), g * jnp.cos(tilt_y) * jnp.sin(tilt_x), g * one_minus])
     force = mass[:, None] * delta[None, :]
     return jnp.concatenate([force, jnp.zeros_like(force)], axis=1)
 

@@ -1,0 +1,157 @@
+"""Configuration of the RL environment (report sections 2.2-3.5; seed constants).
+
+One frozen dataclass; `make_env_config(**overrides)` validates names and values before
+anything compiles (unknown keys, negative probabilities, xi outside [0, 1], K < 1, ...).
+Presets for the report's approaches are in `APPROACHES`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+TRAINING_PLANS = ("spot", "forward", "backward", "left_right", "right_left")
+VALIDATION_PLANS = ("validation", "diagonal", "sine")  # never drawn in training
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    # --- agent step --------------------------------------------------------------
+    ticks_per_step: int = 10  # K control ticks per agent step (the report's MPC-frequency)
+    max_agent_steps: int = 1000  # truncation
+
+    # --- actions -----------------------------------------------------------------
+    action_bound: float = 0.02  # |dx|, |dy| (m) and |dtheta| (rad) per agent step
+    xi: float = 0.9  # geometric scaling of the displacement over later footsteps (eq. 17)
+    learn_xi: bool = False  # approach 3b: xi is an action, mapped to [xi_min, xi_max]
+    xi_min: float = 0.0
+    xi_max: float = 1.0
+    gate: bool = False  # hybrid policy: a Bernoulli gate b decides whether to act
+    saturation_xy: float = 0.2  # m, cumulative displacement per footstep
+    saturation_yaw: float = math.pi / 3  # rad
+    anti_collision: bool = False  # Sim 5: keep the next footstep out of a box around the support foot
+    collision_box_x: float = 0.25  # m, half-length of that box along the support foot's x
+    collision_box_y: float = 0.17  # m, half-width along its y (feet 0.13 m wide, 0.2 m apart)
+
+    # --- observation -------------------------------------------------------------
+    angular_momentum_obs: bool = False  # approach 4: add L about the support pivot and L_des
+    frame_stack: int = 1  # the seed code stacked 4 (used by training)
+
+    # --- reward (eq. 6-13, 18) ---------------------------------------------------
+    alive_bonus: float = 3.0
+    w_height: float = 0.1  # w_h in eq. 8 (the seed's w_ZH)
+    w_vel_ref: float = 1.5
+    sigma_vel_ref: float = 0.1
+    w_ang_mom: float = 3.5  # eq. 18 (approach 4 only)
+    sigma_ang_mom: float = 0.05
+    use_ang_mom_reward: bool = False
+    w_footstep: float = 10.0
+    sigma_footstep: float = 0.15  # r_fs1: feet too close
+    sigma_footstep_bonus: float = 0.2  # r_fs2: close to the original footstep
+    use_footstep_bonus: bool = True
+    w_action_swing: float = 1.0
+    w_action_ds: float = 1.0
+    action_damping: float = 1e-3  # the 1e-3 in eq. 8
+    terminated_penalty: float = -300.0
+    penalty_mpc_inaccurate: float = 1.0
+    penalty_mpc_max_iters: float = 0.5
+    penalty_id_infeasible: float = 3.0
+    penalty_feet_collision: float = 5.0
+    penalty_fall: float = 1.0  # falls / non-finite state (not in eq. 7: counted as MPC failure)
+    end_of_plan_bonus: float = 100.0
+    checkpoint_bonus: float = 3.0
+    checkpoint_every: int = 3
+    reward_floor: float = -1500.0
+
+    # --- disturbances ------------------------------------------------------------
+    disturbances: bool = True  # False: flat floor, no pushes
+    push_probability: float = 0.03  # per agent step
+    push_force_min: float = 50.0  # N (full range; scaled by the curriculum)
+    push_force_max: float = 150.0
+    push_ticks: int = 10  # duration of a push
+    push_offset_min: float = 0.001  # m, random offset from the body CoM
+    push_offset_max: float = 0.05
+    slope_min: float = 0.06  # rad x level x 0.01 (seed code)
+    slope_max: float = 0.12
+
+    # --- curriculum (section 3.5.1) ------------------------------------------------
+    curriculum: bool = True
+    start_level: int = 20
+    max_level: int = 100
+    level_up_experience: int = 6
+    experience_completed: int = 2
+    experience_failed: int = -1
+    pool_from_level: int = 26  # straight plan below, a pool of training plans from here on
+    force_full_level: int = 30  # push range reaches its full size at this level
+    training_plans: tuple = TRAINING_PLANS
+    default_plan: str = "straight"
+
+    def __post_init__(self):
+        _validate(self)
+
+
+def _validate(cfg: EnvConfig) -> None:
+    def fail(name, why):
+        raise ValueError(f"EnvConfig.{name} = {getattr(cfg, name)!r}: {why}")
+
+    for name in ("ticks_per_step", "max_agent_steps", "frame_stack", "checkpoint_every",
+                 "push_ticks", "level_up_experience", "max_level"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            fail(name, "must be an int >= 1")
+    for name in ("xi", "xi_min", "xi_max", "push_probability"):
+        v = getattr(cfg, name)
+        if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+            fail(name, "must be in [0, 1]")
+    if cfg.xi_min > cfg.xi_max:
+        fail("xi_min", f"must be <= xi_max = {cfg.xi_max}")
+    for name in ("action_bound", "saturation_xy", "saturation_yaw", "collision_box_x",
+                 "collision_box_y", "sigma_vel_ref", "sigma_ang_mom", "sigma_footstep",
+                 "sigma_footstep_bonus"):
+        v = getattr(cfg, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            fail(name, "must be a finite number > 0")
+    for name in ("push_force_min", "push_force_max", "push_offset_min", "push_offset_max",
+                 "slope_min", "slope_max", "action_damping"):
+        v = getattr(cfg, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            fail(name, "must be a finite number >= 0")
+    for lo, hi in (("push_force_min", "push_force_max"), ("push_offset_min", "push_offset_max"),
+                   ("slope_min", "slope_max")):
+        if getattr(cfg, lo) > getattr(cfg, hi):
+            fail(lo, f"must be <= {hi} = {getattr(cfg, hi)}")
+    if not 0 <= cfg.start_level <= cfg.max_level:
+        fail("start_level", f"must be in [0, max_level = {cfg.max_level}]")
+    from hrp4_mjx.plan import NAMED_PLANS  # local: plan imports nothing from here
+
+    for plan in tuple(cfg.training_plans) + (cfg.default_plan,):
+        if plan not in NAMED_PLANS:
+            fail("training_plans", f"unknown plan {plan!r}")
+        if plan in VALIDATION_PLANS:
+            fail("training_plans", f"{plan!r} is a validation plan and is never used in training")
+
+
+# The report's approaches (section 3) as overrides of the defaults.
+APPROACHES = {
+    "approach1": dict(xi=0.0),
+    "approach2": dict(xi=1.0),
+    "approach3": dict(xi=0.9),
+    "approach3_learned_xi": dict(learn_xi=True, xi_min=0.0, xi_max=1.0),
+    "approach4_L": dict(xi=0.9, angular_momentum_obs=True, use_ang_mom_reward=True),
+    "hybrid": dict(xi=0.9, gate=True),
+}
+
+
+def make_env_config(approach: str | None = None, **overrides) -> EnvConfig:
+    """EnvConfig from an approach preset plus overrides; unknown keys are an error."""
+    fields = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown EnvConfig key(s) {unknown}; valid keys: {sorted(fields)}")
+    values = {}
+    if approach is not None:
+        if approach not in APPROACHES:
+            raise ValueError(f"unknown approach {approach!r}; choose one of {sorted(APPROACHES)}")
+        values.update(APPROACHES[approach])
+    values.update(overrides)
+    return EnvConfig(**values)
