@@ -29,8 +29,9 @@
     Physics options (why): dt 0.01 s = one physics step per 100 Hz control tick, as the
     reference controller runs. Newton with 4 iterations / 8 line-search iterations: with
     two flat boxes in contact the constraint problem is small and well conditioned, and
-    Newton converges in a few iterations (measured: see README); default 100/50 costs
-    ~3x the throughput for no visible change. Pyramidal cones keep the constraint
+    Newton converges in a few iterations. Measured on the full 'straight' walk
+    (2200 ticks): 4/8 against the default 100/50 moves the CoM by at most 0.44 mm and
+    the soles by at most 1.7 mm; raw mjx.step is ~3x faster at 4/8 (DESIGN.md figures). Pyramidal cones keep the constraint
     count low (4 rows per contact point). Euler damping is off because there is no
     joint damping to integrate implicitly.
   -->
