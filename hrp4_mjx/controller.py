@@ -61,6 +61,7 @@ class TickInfo:
     sole_pos: jax.Array  # (2, 3) [left, right]
     sole_yaw: jax.Array  # (2,)
     torso_tilt: jax.Array  # () rad, angle between torso z axis and world z
+    base_angvel: jax.Array  # (3,) rad/s, world frame
     step_index: jax.Array  # () int32
     single_support: jax.Array  # () bool
     mpc_primal_residual: jax.Array  # ()
@@ -290,7 +291,7 @@ def control_tick_traced(ctrl: Controller, state: WalkerState):
         zmp_measured=pre.zmp, zmp_ref=mpc_out.zmp_pos,
         sole_pos=meas.sole_pos,
         sole_yaw=jnp.arctan2(meas.sole_rot[:, 1, 0], meas.sole_rot[:, 0, 0]),
-        torso_tilt=jnp.arccos(jnp.clip(torso_z[2], -1.0, 1.0)),
+        torso_tilt=jnp.arccos(jnp.clip(torso_z[2], -1.0, 1.0)), base_angvel=meas.base_angvel,
         step_index=timing.index, single_support=timing.single_support,
         mpc_primal_residual=mpc_out.primal_residual, mpc_dual_residual=mpc_out.dual_residual,
         mpc_converged=~ismpc.not_converged(ctrl.mpc, mpc_out), id_ok=sol.ok, tau=tau,

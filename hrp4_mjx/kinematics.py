@@ -230,3 +230,21 @@ def zmp_from_forces(points: jax.Array, forces: jax.Array, com_pos: jax.Array,
     xy = jnp.sum(jnp.where(loaded, terms, 0.0), axis=0) / safe_fz
     zmp = jnp.concatenate([xy, zmp_z[None]])
     return jnp.where(airborne, prev_zmp, zmp)
+
+
+def angular_momentum(robot: Robot, d: mjx.Data, point: jax.Array) -> jax.Array:
+    """(3,) angular momentum of the robot about a world point, kg m^2/s.
+
+    sum_i I_i w_i + m_i (x_i - point) x v_i over the bodies (x_i body CoM, v_i its
+    velocity, I_i its world-frame inertia), from the kinematics stored in `d`.
+    """
+    model = robot.mj_model
+    com = d.subtree_com[robot.base_body]
+    mass = jnp.asarray(model.body_mass, d.xipos.dtype)
+    inertia = jnp.asarray(model.body_inertia, d.xipos.dtype)
+    w = d.cvel[:, :3]
+    v = d.cvel[:, 3:] + jnp.cross(w, d.xipos - com)
+    w_body = jnp.einsum("bji,bj->bi", d.ximat, w)  # world -> inertial frame
+    spin = jnp.einsum("bij,bj->bi", d.ximat, inertia * w_body)
+    orbital = mass[:, None] * jnp.cross(d.xipos - point, v)
+    return jnp.sum(spin + orbital, axis=0)
