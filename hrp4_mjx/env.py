@@ -29,8 +29,9 @@ import numpy as np
 from brax.envs.base import Env, State
 from brax.envs.wrappers.training import VmapWrapper
 
-from hrp4_mjx import controller as ctl, curriculum, disturbances, displacement, kinematics
-from hrp4_mjx import plan as plan_lib, rewards, walk
+from hrp4_mjx import controller as ctl
+from hrp4_mjx import curriculum, displacement, disturbances, kinematics, rewards, walk
+from hrp4_mjx import plan as plan_lib
 from hrp4_mjx.env_config import EnvConfig
 from hrp4_mjx.robot import load_robot
 
@@ -209,7 +210,9 @@ class HRP4Env(Env):
         timing = plan_lib.step_timing(cs.plan, cs.tick)
         new_plan, disp_info = displacement.displace_plan(cs.plan, info["nominal_plan"], timing, delta, xi,
                                                          gate, cfg)
-        applied = disp_info.delta_support  # clipped, gated, scaled by the remaining swing
+        # the reward's a (eq. 8-9) is the agent's action before the remaining-swing scaling
+        # (eq. 8 penalises it more as the swing ends; the scaled one would vanish there)
+        applied = jnp.clip(delta, -cfg.action_bound, cfg.action_bound) * gate
         walker = walker.replace(controller=cs.replace(plan=new_plan))
 
         # --- disturbances for this agent step ---
@@ -291,7 +294,7 @@ class HRP4Env(Env):
         metrics.update({f"termination/{r}": v.astype(jnp.float32) for r, v in reasons.items()})
         metrics.update({"level": cur.level.astype(jnp.float32), "plan_completed": completed.astype(jnp.float32),
                         "pushes": (info["push_ticks_left"] > 0).astype(jnp.float32),
-                        "displacement_norm": jnp.linalg.norm(applied[:2])})
+                        "displacement_norm": jnp.linalg.norm(disp_info.applied_first[:2])})
 
         # --- observation of the continuing episode ---
         info["curriculum"] = cur

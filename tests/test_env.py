@@ -1,0 +1,153 @@
+"""The RL environment (env.py), jitted on the CPU.
+
+Compiles are the cost here (~40 s each on 2 cores): one single-env step and one batched
+step are compiled once per module and shared.
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from hrp4_mjx import disturbances
+from hrp4_mjx.env import HRP4Env, wrap_for_training
+from hrp4_mjx.env_config import make_env_config
+from hrp4_mjx.robot import SCENE_XML, load_robot
+
+BATCH = 3
+
+
+@pytest.fixture(scope="module")
+def env():
+    return HRP4Env(make_env_config("approach3", disturbances=False))
+
+
+@pytest.fixture(scope="module")
+def single(env):
+    return jax.jit(env.reset), jax.jit(env.step)
+
+
+@pytest.fixture(scope="module")
+def batched(env):
+    wrapped = wrap_for_training(env)
+    return jax.jit(wrapped.reset), jax.jit(wrapped.step)
+
+
+def test_reset_and_step_shapes_and_finite(env, batched):
+    reset, step = batched
+    state = reset(jax.random.split(jax.random.PRNGKey(0), BATCH))
+    assert state.obs.shape == (BATCH, env.observation_size) == (BATCH, 27)
+    assert env.action_size == 3
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (BATCH, env.action_size), minval=-1, maxval=1)
+    for _ in range(3):
+        state = step(state, actions)
+    assert np.all(np.isfinite(state.obs)) and np.all(np.isfinite(state.reward))
+    assert state.reward.shape == state.done.shape == (BATCH,)
+    for name, value in state.metrics.items():
+        assert value.shape == (BATCH,), name
+        assert np.all(np.isfinite(value)), name
+    assert "reward/state" in state.metrics and "termination/fall" in state.metrics
+
+
+def test_same_key_same_trajectory(single):
+    reset, step = single
+    runs = []
+    for _ in range(2):
+        state = reset(jax.random.PRNGKey(7))
+        obs = []
+        for i in range(4):
+            state = step(state, jnp.array([0.5, -0.3, 0.1]) * (i % 2))
+            obs.append(np.asarray(state.obs))
+        runs.append(np.stack(obs))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_zero_action_straight_completes_with_end_bonus(env, single):
+    """No disturbances, zero actions: the straight plan (20 steps) is truncated as
+    complete at step index 17 = n - 3, earning the end-of-plan bonus."""
+    reset, step = single
+    state = reset(jax.random.PRNGKey(0))
+    total, steps = 0.0, 0
+    while True:
+        state = step(state, jnp.zeros(3))
+        total += float(state.reward)
+        steps += 1
+        if float(state.done) or steps > 400:
+            break
+    assert float(state.done) == 1.0 and float(state.info["truncation"]) == 1.0
+    assert float(state.metrics["plan_completed"]) == 1.0
+    assert float(state.metrics["reward/checkpoint"]) >= env.cfg.end_of_plan_bonus
+    assert all(float(state.metrics[f"termination/{r}"]) == 0.0 for r in
+               ("mpc_inaccurate", "mpc_max_iters", "id_infeasible", "feet_collision", "fall", "nonfinite"))
+    # 17 footsteps x 100 ticks + the 200-tick first step, K = 10 ticks per agent step
+    assert 170 <= steps <= 185
+    # after the reset the curriculum kept its experience (+2 for a completed plan)
+    assert int(state.info["curriculum"].experience) == env.cfg.experience_completed
+    assert total > 0
+
+
+def test_nan_in_one_env_is_contained(env, batched):
+    reset, step = batched
+    state = reset(jax.random.split(jax.random.PRNGKey(3), BATCH))
+    state = step(state, jnp.zeros((BATCH, 3)))
+    clean = step(state, jnp.zeros((BATCH, 3)))
+    data = state.pipeline_state.data
+    poisoned = state.replace(pipeline_state=state.pipeline_state.replace(
+        data=data.replace(qvel=data.qvel.at[1, 7].set(jnp.nan))))
+    out = step(poisoned, jnp.zeros((BATCH, 3)))
+    assert np.asarray(out.done).tolist() == [0.0, 1.0, 0.0]
+    assert float(out.metrics["termination/nonfinite"][1]) == 1.0
+    assert float(out.info["truncation"][1]) == 0.0
+    # the poisoned env restarted from a fresh, finite episode
+    leaves = jax.tree_util.tree_leaves(out.pipeline_state)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves if jnp.issubdtype(x.dtype, jnp.floating))
+    assert int(out.pipeline_state.controller.tick[1]) == 0
+    assert np.all(np.isfinite(out.obs)) and np.all(np.isfinite(out.reward))
+    # the other envs are untouched
+    for b in (0, 2):
+        np.testing.assert_array_equal(np.asarray(out.obs[b]), np.asarray(clean.obs[b]))
+        assert float(out.reward[b]) == float(clean.reward[b])
+
+
+def test_push_changes_momentum_by_the_impulse():
+    """A push through xfrc_applied on a floating robot (no gravity, no contact) changes the
+    total linear momentum by F * T (within 10%), the wrench the env applies."""
+    robot = load_robot()
+    model = mujoco.MjModel.from_xml_path(SCENE_XML)
+    model.opt.gravity[:] = 0.0
+    m = mjx.put_model(model)
+    data = mjx.make_data(model).replace(qpos=jnp.asarray(robot.init_qpos).at[2].add(0.5))
+    torso = disturbances.body_id(robot, "torso")
+    force = jnp.array([80.0, -40.0, 0.0])
+    xfrc = disturbances.push_wrench(robot, torso, force, True)
+    ticks = 10
+
+    def step(d, _):
+        return mjx.step(m, d.replace(xfrc_applied=xfrc)), None
+
+    d1 = jax.jit(lambda d: jax.lax.scan(step, d, None, length=ticks)[0])(data)
+    jac = np.zeros((3, model.nv))
+    md = mujoco.MjData(model)
+    mjx.get_data_into(md, model, d1)
+    mujoco.mj_forward(model, md)
+    mujoco.mj_jacSubtreeCom(model, md, jac, robot.base_body)
+    p = robot.total_mass * jac @ md.qvel
+    impulse = np.asarray(force) * ticks * model.opt.timestep
+    np.testing.assert_allclose(p, impulse, rtol=0.1, atol=0.1 * np.linalg.norm(impulse))
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="unknown EnvConfig key"):
+        make_env_config(not_a_key=1)
+    with pytest.raises(ValueError, match="push_probability"):
+        make_env_config(push_probability=-0.1)
+    with pytest.raises(ValueError, match="xi"):
+        make_env_config(xi=1.2)
+    with pytest.raises(ValueError, match="ticks_per_step"):
+        make_env_config(ticks_per_step=0)
+    with pytest.raises(ValueError, match="validation"):
+        make_env_config(training_plans=("spot", "validation"))
+    with pytest.raises(ValueError, match="unknown approach"):
+        make_env_config("approach9")
