@@ -92,6 +92,22 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_bench_env(args) -> int:
+    from hrp4_mjx import bench
+
+    os.makedirs(args.out, exist_ok=True)
+
+    def write(result):
+        with open(os.path.join(args.out, "bench_env.json"), "w") as f:
+            json.dump(result, f, indent=2)
+
+    result = bench.run_env_bench(args.num_envs, args.agent_steps, args.approach,
+                                 log=lambda s: print(s, file=sys.stderr, flush=True), on_row=write)
+    write(result)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eval", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -115,6 +131,13 @@ def main(argv=None) -> int:
     p.add_argument("--ticks", type=int, default=200)
     p.add_argument("--out", required=True)
     p.set_defaults(fn=cmd_bench)
+
+    p = sub.add_parser("bench-env", help="RL environment agent steps/s vs batch size")
+    p.add_argument("--num-envs", type=_int_list, default=[4096, 8192])
+    p.add_argument("--agent-steps", type=int, default=50)
+    p.add_argument("--approach", default="approach3")
+    p.add_argument("--out", required=True)
+    p.set_defaults(fn=cmd_bench_env)
 
     args = parser.parse_args(argv)
     try:

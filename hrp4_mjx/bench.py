@@ -117,3 +117,47 @@ def _summary(results) -> dict:
 def _first_problem(ctrl: ctl.Controller, state: ctl.WalkerState) -> wbc.IdProblem:
     """The batched ID problem of the state's next tick (as control_tick builds it)."""
     return jax.jit(jax.vmap(lambda s: ctl.id_problem(ctrl, s)))(state)
+
+
+def run_env_bench(batch_sizes, agent_steps: int, approach: str = "approach3", log=print, on_row=None) -> dict:
+    """Agent steps/s of the RL environment (K ticks per step, disturbances and curriculum
+    on, random actions), next to the bare controller loop's ticks/s at the same batch."""
+    from hrp4_mjx.env import HRP4Env, wrap_for_training
+    from hrp4_mjx.env_config import make_env_config
+
+    cfg = make_env_config(approach)
+    env = HRP4Env(cfg)
+    wrapped = wrap_for_training(env)
+    ctrl = env.ctrl
+    plan = ctl.build_plan(ctrl, "straight")
+    rows = []
+    for batch in batch_sizes:
+        state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+
+        def run(state, key):
+            def body(carry, _):
+                s, k = carry
+                k, sub = jax.random.split(k)
+                a = jax.random.uniform(sub, (batch, env.action_size), minval=-1.0, maxval=1.0)
+                s = wrapped.step(s, a)
+                return (s, k), s.reward.mean()
+            return jax.lax.scan(body, (state, key), None, length=agent_steps)
+        env_s = _time(jax.jit(run), state, jax.random.PRNGKey(1))
+        walkers = _batched(ctl.init_walker(ctrl, plan), batch)
+        ticks = agent_steps * cfg.ticks_per_step
+        loop = jax.jit(jax.vmap(lambda s: ctl.rollout(ctrl, s, ticks)[0]))
+        loop_s = _time(loop, walkers)
+        row = {
+            "num_envs": batch,
+            "ticks_per_agent_step": cfg.ticks_per_step,
+            "agent_steps_per_s": batch * agent_steps / env_s,
+            "env_control_ticks_per_s": batch * ticks / env_s,
+            "bare_controller_ticks_per_s": batch * ticks / loop_s,
+            "env_overhead": env_s / loop_s - 1.0,
+        }
+        log(f"[bench-env] B={batch}: {row['agent_steps_per_s']:.0f} agent steps/s, overhead "
+            f"{100 * row['env_overhead']:.1f}% over the bare controller loop")
+        rows.append(row)
+        if on_row:
+            on_row({"device": str(jax.devices()[0].device_kind), "approach": approach, "results": list(rows)})
+    return {"device": str(jax.devices()[0].device_kind), "approach": approach, "results": rows}

@@ -292,7 +292,8 @@ class HRP4Env(Env):
         cur = curriculum.update_curriculum(cfg, info["curriculum"], completed, terminated)
         metrics = {f"reward/{k}": jnp.nan_to_num(terms[k]) for k in rewards.REWARD_NAMES}
         metrics.update({f"termination/{r}": v.astype(jnp.float32) for r, v in reasons.items()})
-        metrics.update({"level": cur.level.astype(jnp.float32), "plan_completed": completed.astype(jnp.float32),
+        metrics.update({"level": cur.level.astype(jnp.float32),
+                        "plan_completed": completed.astype(jnp.float32),
                         "pushes": (info["push_ticks_left"] > 0).astype(jnp.float32),
                         "displacement_norm": jnp.linalg.norm(disp_info.applied_first[:2])})
 
@@ -349,7 +350,8 @@ class HRP4Env(Env):
         info = dict(info)
         info["push_ticks_left"] = jnp.where(start, cfg.push_ticks, info["push_ticks_left"])
         info["push_body"] = jnp.where(start, body, info["push_body"])
-        info["push_force"] = jnp.where(start, force, jnp.where(info["push_ticks_left"] > 0, info["push_force"], 0.0))
+        still = info["push_ticks_left"] > 0
+        info["push_force"] = jnp.where(start, force, jnp.where(still, info["push_force"], 0.0))
         info["push_offset"] = jnp.where(start, offset, info["push_offset"])
         return info
 
