@@ -134,7 +134,7 @@ def run_env_bench(batch_sizes, agent_steps: int, approach: str = "approach3", lo
     for batch in batch_sizes:
         state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
 
-        def run(state, key):
+        def run(state, key, batch=batch):
             def body(carry, _):
                 s, k = carry
                 k, sub = jax.random.split(k)
@@ -145,7 +145,7 @@ def run_env_bench(batch_sizes, agent_steps: int, approach: str = "approach3", lo
         env_s = _time(jax.jit(run), state, jax.random.PRNGKey(1))
         walkers = _batched(ctl.init_walker(ctrl, plan), batch)
         ticks = agent_steps * cfg.ticks_per_step
-        loop = jax.jit(jax.vmap(lambda s: ctl.rollout(ctrl, s, ticks)[0]))
+        loop = jax.jit(jax.vmap(lambda s, ticks=ticks: ctl.rollout(ctrl, s, ticks)[0]))
         loop_s = _time(loop, walkers)
         row = {
             "num_envs": batch,

@@ -22,16 +22,19 @@ nothing non-finite leaves `step` (batch statistics and PPO updates stay clean).
 from __future__ import annotations
 
 import functools
+import hashlib
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers.training import VmapWrapper
 
 from hrp4_mjx import controller as ctl
 from hrp4_mjx import curriculum, displacement, disturbances, kinematics, rewards, walk
 from hrp4_mjx import plan as plan_lib
+from hrp4_mjx import robot as robot_lib
 from hrp4_mjx.env_config import EnvConfig
 from hrp4_mjx.robot import load_robot
 
@@ -142,6 +145,9 @@ class HRP4Env(Env):
             "push_force": jnp.zeros(3),
             "push_offset": jnp.zeros(3),
             "agent_steps": jnp.zeros((), jnp.int32),
+            # brax convention (EvalWrapper reads it): agent steps of the episode; on the
+            # step that ends an episode it holds that episode's length
+            "steps": jnp.zeros((), jnp.int32),
             "last_step_index": jnp.zeros((), jnp.int32),
             "truncation": jnp.zeros(()),
         }
@@ -256,6 +262,7 @@ class HRP4Env(Env):
         n = cs.plan.num_steps
         completed = (timing.index >= n - 3) & ~terminated
         info["agent_steps"] = info["agent_steps"] + 1
+        info["steps"] = info["agent_steps"]
         truncated = (completed | (info["agent_steps"] >= cfg.max_agent_steps)) & ~terminated
         done = terminated | truncated
 
@@ -322,8 +329,10 @@ class HRP4Env(Env):
 
         walker = jax.tree_util.tree_map(pick, fresh_walker, walker)
         obs = pick(fresh_stack, stack)
-        keep_keys = ("truncation",)
-        new_info = {k: (info[k] if k in keep_keys else jax.tree_util.tree_map(pick, fresh_info[k], info[k]))
+        keep_keys = ("truncation", "steps")
+        # keys the env does not own (added by wrappers) pass through untouched
+        new_info = {k: (info[k] if k in keep_keys or k not in fresh_info
+                        else jax.tree_util.tree_map(pick, fresh_info[k], info[k]))
                     for k in info}
         return State(pipeline_state=walker, obs=obs, reward=reward, done=done.astype(jnp.float32),
                      metrics=metrics, info=new_info)
@@ -363,9 +372,29 @@ class HRP4Env(Env):
         return (jnp.abs(rel[0]) < SOLE_LENGTH_M) & (jnp.abs(rel[1]) < SOLE_WIDTH_M)
 
 
-def nominal_angular_momentum(ctrl: ctl.Controller, pool) -> np.ndarray:
+def nominal_angular_momentum(ctrl: ctl.Controller, pool, cache_dir: str | None = None) -> np.ndarray:
     """L_des (P, T, 3): angular momentum about the support sole of the nominal controller
-    walking each plan of the pool on flat ground (approach 4), T = the longest plan + 1 s."""
+    walking each plan of the pool on flat ground (approach 4), T = the longest plan + 1 s.
+
+    Computed once by a batched nominal rollout and cached on disk (keyed by the model
+    files, the controller config and the pool), since every approach-4 run needs it.
+    """
+    cache_dir = cache_dir or os.environ.get("HRP4_MJX_CACHE", os.path.expanduser("~/.cache/hrp4_mjx"))
+    digest = hashlib.sha256()
+    for path in (robot_lib.SCENE_XML, os.path.join(robot_lib.MJCF_DIR, "hrp4.xml")):
+        with open(path, "rb") as f:
+            digest.update(f.read())
+    digest.update(repr((ctrl.cfg, tuple(pool))).encode())
+    cache = os.path.join(cache_dir, f"l_des_{digest.hexdigest()[:16]}.npy")
+    if os.path.exists(cache):
+        return np.load(cache)
+    table = _nominal_angular_momentum(ctrl, pool)
+    os.makedirs(cache_dir, exist_ok=True)
+    np.save(cache, table)
+    return table
+
+
+def _nominal_angular_momentum(ctrl: ctl.Controller, pool) -> np.ndarray:
     plans = [ctl.build_plan(ctrl, name) for name in pool]
     ticks = max(int(plan_lib.plan_end_tick(p)) for p in plans) + 100
     robot = ctrl.robot
@@ -381,10 +410,40 @@ def nominal_angular_momentum(ctrl: ctl.Controller, pool) -> np.ndarray:
     return np.asarray(jax.jit(jax.vmap(run))(states))
 
 
+class EpisodeStatsWrapper(Wrapper):
+    """brax's EpisodeWrapper bookkeeping (info['episode_metrics'], info['episode_done'])
+    for an env that ends and resets its own episodes: sums of the reward and of every
+    metric over the current episode, restarted after a done. No step counting, no
+    forced truncation (the env truncates itself)."""
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        zeros = jnp.zeros(rng.shape[:-1])
+        state.info["episode_done"] = zeros
+        metrics = {"sum_reward": zeros, "length": zeros}
+        metrics.update({k: zeros for k in state.metrics})
+        state.info["episode_metrics"] = metrics
+        return state
+
+    def step(self, state: State, action: jax.Array) -> State:
+        prev_done = state.info["episode_done"]
+        previous = state.info["episode_metrics"]
+        state = self.env.step(state, action)
+        keep = 1.0 - prev_done
+        metrics = {"sum_reward": previous["sum_reward"] * keep + state.reward,
+                   "length": previous["length"] * keep + 1.0}
+        metrics.update({k: previous[k] * keep + v for k, v in state.metrics.items()})
+        state.info["episode_metrics"] = metrics
+        state.info["episode_done"] = state.done
+        return state
+
+
 def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int = 1,
                       randomization_fn=None) -> Env:
-    """brax `wrap_env_fn`: vmap only. The env handles episode ends and resets itself."""
-    del episode_length, action_repeat, randomization_fn
-    return VmapWrapper(env)
-
-
+    """brax `wrap_env_fn`: vmap + episode statistics, no AutoResetWrapper (the env ends
+    and resets its own episodes; `episode_length` is EnvConfig.max_agent_steps)."""
+    del episode_length, randomization_fn
+    if action_repeat != 1:
+        raise ValueError(f"action_repeat must be 1 (K ticks per step is EnvConfig.ticks_per_step), "
+                         f"got {action_repeat}")
+    return EpisodeStatsWrapper(VmapWrapper(env))

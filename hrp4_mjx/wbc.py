@@ -41,7 +41,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
-from jax.scipy.linalg import cho_solve, solve_triangular
 
 from hrp4_mjx.config import ControllerConfig
 
@@ -128,6 +127,55 @@ def cone_matrix(mu: float, foot_size: float, dtype=jnp.float32) -> jax.Array:
     return jnp.asarray(rows, dtype=dtype)
 
 
+# --- small dense linear algebra, unrolled over the static size in plain jnp ops.
+# Why not jnp.linalg.cholesky / jax.scipy.linalg: on CPU, jaxlib's batched LAPACK kernels
+# fan the batch out over XLA's intra-op thread pool and block waiting for it; two such
+# kernels running at once on a 2-core machine deadlock the pool (seen here at batch
+# >= 2048: every worker parked in jax::ParallelBatchMap). On GPU each of them is a
+# separate cuSolver/cuBLAS batched call that XLA cannot fuse. These loops are
+# n <= 30 steps of matvecs that XLA fuses, and autodiff goes through them directly.
+
+def _chol(a):
+    """Lower Cholesky factor of a symmetric positive definite (n, n) matrix (left-looking)."""
+    n = a.shape[-1]
+    lo = jnp.zeros_like(a)
+    for j in range(n):
+        v = a[j:, j]
+        if j:
+            v = v - jnp.matmul(lo[j:, :j], lo[j, :j], precision=_HI)
+        lo = lo.at[j:, j].set(v / jnp.sqrt(v[0]))
+    return lo
+
+
+def _solve_lower(lo, b):
+    """x with lo x = b; lo (n, n) lower triangular, b (n,) or (n, k)."""
+    n = lo.shape[-1]
+    x = jnp.zeros_like(b)
+    for i in range(n):
+        r = b[i]
+        if i:
+            r = r - jnp.matmul(lo[i, :i], x[:i], precision=_HI)
+        x = x.at[i].set(r / lo[i, i])
+    return x
+
+
+def _solve_lower_t(lo, b):
+    """x with lo^T x = b; lo (n, n) lower triangular, b (n,) or (n, k)."""
+    n = lo.shape[-1]
+    x = jnp.zeros_like(b)
+    for i in reversed(range(n)):
+        r = b[i]
+        if i < n - 1:
+            r = r - jnp.matmul(lo[i + 1:, i], x[i + 1:], precision=_HI)
+        x = x.at[i].set(r / lo[i, i])
+    return x
+
+
+def _cho_solve(lo, b):
+    """x with (lo lo^T) x = b."""
+    return _solve_lower_t(lo, _solve_lower(lo, b))
+
+
 def _safe_norm(x, axis=-1, keepdims=False):
     # sqrt(sum x^2 + tiny): finite gradient at x = 0 (swing rows, flight).
     tiny = jnp.finfo(x.dtype).tiny
@@ -167,11 +215,11 @@ def _ipm(a, b, zstar, iters: int):
         rd = z - zstar - _mm(a.T, lam)
         rp = _mm(a, z) - s - b
         inv_lam = 1.0 / jnp.maximum(lam, finfo.tiny)
-        chol = jnp.linalg.cholesky(gram + jnp.diag(jnp.clip(s * inv_lam, floor, cap)))
+        chol = _chol(gram + jnp.diag(jnp.clip(s * inv_lam, floor, cap)))
         base = _mm(a, rd) - rp
 
         def solve(rc):
-            dlam = cho_solve((chol, True), base + rc * inv_lam)
+            dlam = _cho_solve(chol, base + rc * inv_lam)
             dz = -rd + _mm(a.T, dlam)
             ds = _mm(a, dz) + rp
             return dz, ds, dlam
@@ -207,11 +255,11 @@ def _active_set_solve(a, zstar, active, refine: int = 3):
     gram = _mm(a, a.T) * act[:, None] * act[None, :]
     gram_exact = gram + jnp.diag(1.0 - act)
     delta = 1000.0 * jnp.finfo(dtype).eps
-    chol = jnp.linalg.cholesky(gram_exact + delta * jnp.eye(m, dtype=dtype))
+    chol = _chol(gram_exact + delta * jnp.eye(m, dtype=dtype))
     rhs = -act * _mm(a, zstar)
-    lam = cho_solve((chol, True), rhs)
+    lam = _cho_solve(chol, rhs)
     for _ in range(refine):
-        lam = lam + cho_solve((chol, True), rhs - _mm(gram_exact, lam))
+        lam = lam + _cho_solve(chol, rhs - _mm(gram_exact, lam))
     lam = lam * act
     return zstar + _mm(a.T, lam), lam
 
@@ -280,15 +328,15 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     sw = jnp.sqrt(problem.task_weight)
     aw = sw[:, None] * problem.task_jac
     h = _mm(aw.T, aw)
-    lh = jnp.linalg.cholesky(h)
+    lh = _chol(h)
     mb = mass[:N_BASE]
-    e = solve_triangular(lh, mb.T, lower=True)  # (nv, 6) = Lh^{-1} M_b^T
+    e = _solve_lower(lh, mb.T)  # (nv, 6) = Lh^{-1} M_b^T
     s_b = _mm(e.T, e)  # M_b H^{-1} M_b^T, formed as E^T E: symmetric PSD by construction
-    rs = jnp.linalg.cholesky(s_b)
-    xu = cho_solve((lh, True), _mm(aw.T, sw * problem.task_acc))  # unconstrained qdd
+    rs = _chol(s_b)
+    xu = _cho_solve(lh, _mm(aw.T, sw * problem.task_acc))  # unconstrained qdd
     ru = _mm(mb, xu)
     # qdd = xu + gq @ Rs^{-1} (r - ru), gq = H^{-1} M_b^T Rs^{-T}
-    gq = solve_triangular(lh.T, solve_triangular(rs, e.T, lower=True).T, lower=False)
+    gq = _solve_lower_t(lh, _solve_lower(rs, e.T).T)
 
     # --- 3. wrench coordinates: range(B^T) / null(B), swing foot masked.
     act = problem.contact_active.astype(dtype)
@@ -298,24 +346,27 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     n_act = act[0] + act[1]
     flight = n_act < 0.5
     double = n_act > 1.5
-    lb = jnp.linalg.cholesky(_mm(bm, bm.T) + jnp.where(flight, 1.0, 0.0) * eye6)
-    v1 = solve_triangular(lb, bm, lower=True).T  # (12, 6) = B^T Lb^{-T}; swing rows exactly 0
+    lb = _chol(_mm(bm, bm.T) + jnp.where(flight, 1.0, 0.0) * eye6)
+    v1 = _solve_lower(lb, bm).T  # (12, 6) = B^T Lb^{-T}; swing rows exactly 0
     # Double support: null(B) = span [I; -T], T = B_r^{-1} B_l, orthonormalised.
-    t = jnp.linalg.solve(jnp.where(double, b_r, eye6), b_l)
-    l2 = jnp.linalg.cholesky(eye6 + _mm(t.T, t))
-    v2_ds = solve_triangular(l2, jnp.concatenate([eye6, -t], axis=0).T, lower=True).T
+    # T = B_r^{-1} B_l by normal equations: B_r is a wrench transform (rotations and a
+    # ~0.8 m lever arm), cond ~2, so squaring it costs nothing in float32.
+    b_r_safe = jnp.where(double, b_r, eye6)
+    t = _cho_solve(_chol(_mm(b_r_safe.T, b_r_safe)), _mm(b_r_safe.T, b_l))
+    l2 = _chol(eye6 + _mm(t.T, t))
+    v2_ds = _solve_lower(l2, jnp.concatenate([eye6, -t], axis=0).T).T
     # Single support: null(B) = the swing foot's coordinates, exactly.
     v2_ss = jnp.where(act[0] > 0.5,
                       jnp.concatenate([zero6, eye6], axis=0),
                       jnp.concatenate([eye6, zero6], axis=0))
     v2 = jnp.where(double, v2_ds, v2_ss)
 
-    f = solve_triangular(rs, _mm(bm, v1), lower=True)  # (6, 6)
-    hvec = solve_triangular(rs, bias[:N_BASE] + ru, lower=True)
-    l11 = jnp.linalg.cholesky(_mm(f.T, f) + eps * eye6)
-    z1s = solve_triangular(l11, _mm(f.T, hvec), lower=True)
+    f = _solve_lower(rs, _mm(bm, v1))  # (6, 6)
+    hvec = _solve_lower(rs, bias[:N_BASE] + ru)
+    l11 = _chol(_mm(f.T, f) + eps * eye6)
+    z1s = _solve_lower(l11, _mm(f.T, hvec))
     zstar = jnp.concatenate([z1s, jnp.zeros((N_BASE,), dtype)])
-    q1 = solve_triangular(l11, v1.T, lower=True).T  # V1 L11^{-T}
+    q1 = _solve_lower(l11, v1.T).T  # V1 L11^{-T}
     qmat = jnp.concatenate([q1, v2 / jnp.sqrt(eps)], axis=1)  # (12, 12): w = Q z
 
     # --- cone rows in z, unit-normalised; rows of an inactive foot are 0 z >= -1.
@@ -374,7 +425,7 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
 
     # --- back-substitute qdd and tau.
     r = _mm(bm, w.reshape(12)) - bias[:N_BASE]
-    qdd = xu + _mm(gq, solve_triangular(rs, r - ru, lower=True))
+    qdd = xu + _mm(gq, _solve_lower(rs, r - ru))
     tau_full = _mm(mass, qdd) + bias - _mm(jc.reshape(12, nv).T, w.reshape(12))
     tau = tau_full[N_BASE:]
 

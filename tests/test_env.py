@@ -151,3 +151,27 @@ def test_config_rejects_bad_values():
         make_env_config(training_plans=("spot", "validation"))
     with pytest.raises(ValueError, match="unknown approach"):
         make_env_config("approach9")
+
+
+def test_approach4_observation_carries_angular_momentum(tmp_path):
+    """Approach 4: obs = eq. (5) + L about the support sole + L_des, looked up by time from
+    a nominal batched run (computed here on a shortened pool and cached to disk)."""
+    from hrp4_mjx import controller as ctl
+    from hrp4_mjx.env import nominal_angular_momentum
+
+    cfg = make_env_config("approach4_L", disturbances=False)
+    controller = ctl.make_controller(load_robot())
+    table = nominal_angular_momentum(controller, ("spot",), cache_dir=str(tmp_path))
+    assert table.shape[0] == 1 and table.shape[2] == 3 and np.all(np.isfinite(table))
+    # walking in place sways the CoM: |L| about the support sole is not zero, and bounded
+    assert 0.1 < np.abs(table[0, 300:1000, :2]).max() < 20.0
+    cached = nominal_angular_momentum(controller, ("spot",), cache_dir=str(tmp_path))
+    np.testing.assert_array_equal(cached, table)
+    pooled = np.repeat(table, 6, axis=0)  # the env's pool has 6 plans; reuse 'spot' for all
+    env = HRP4Env(cfg, controller=controller, desired_angular_momentum=pooled)
+    assert env.observation_size == 33
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    state = jax.jit(env.step)(state, jnp.zeros(3))
+    obs = np.asarray(state.obs)
+    np.testing.assert_allclose(obs[30:33], table[0, 10], atol=1e-5)  # L_des at tick 10
+    assert np.all(np.isfinite(obs))

@@ -110,3 +110,21 @@ def test_zmp_from_forces_hand_computed():
     # airborne: the previous value is held
     held = kinematics.zmp_from_forces(points, 0.0 * forces, com, jnp.array([1.0, 2.0, 3.0]), mass, g, h)
     np.testing.assert_allclose(held, [1.0, 2.0, 3.0])
+
+
+def test_angular_momentum_matches_c_mujoco(setup):
+    """L about a point = C MuJoCo's subtree angular momentum about the CoM (mj_subtreeVel)
+    + M (c - p) x v_c."""
+    robot, qpos, qvel, _ = setup
+    m = robot.mj_model
+    d = _c_data(robot, qpos, qvel)
+    mujoco.mj_subtreeVel(m, d)
+    point = np.array([0.1, -0.05, 0.0])
+    com = d.subtree_com[robot.base_body]
+    expected = (d.subtree_angmom[robot.base_body]
+                + robot.total_mass * np.cross(com - point, d.subtree_linvel[robot.base_body]))
+    with jax.enable_x64(True):
+        md = mjx.make_data(m).replace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel))
+        md = jax.jit(lambda x: mjx.fwd_velocity(robot.mjx_model, mjx.fwd_position(robot.mjx_model, x)))(md)
+        got = np.asarray(kinematics.angular_momentum(robot, md, jnp.asarray(point)))
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
