@@ -90,6 +90,13 @@ class HRP4Env(Env):
             self._l_des = None
 
     # ---- sizes ----------------------------------------------------------------------
+    @staticmethod
+    def sizes_only(cfg: EnvConfig) -> dict:
+        """observation_size / action_size of an env with this config, without building it."""
+        single = OBS_SIZE + (6 if cfg.angular_momentum_obs else 0)
+        return {"observation_size": single * cfg.frame_stack,
+                "action_size": 3 + int(cfg.learn_xi) + int(cfg.gate)}
+
     @property
     def single_obs_size(self) -> int:
         return OBS_SIZE + (6 if self.cfg.angular_momentum_obs else 0)

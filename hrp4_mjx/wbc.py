@@ -127,53 +127,136 @@ def cone_matrix(mu: float, foot_size: float, dtype=jnp.float32) -> jax.Array:
     return jnp.asarray(rows, dtype=dtype)
 
 
-# --- small dense linear algebra, unrolled over the static size in plain jnp ops.
-# Why not jnp.linalg.cholesky / jax.scipy.linalg: on CPU, jaxlib's batched LAPACK kernels
-# fan the batch out over XLA's intra-op thread pool and block waiting for it; two such
-# kernels running at once on a 2-core machine deadlock the pool (seen here at batch
-# >= 2048: every worker parked in jax::ParallelBatchMap). On GPU each of them is a
-# separate cuSolver/cuBLAS batched call that XLA cannot fuse. These loops are
-# n <= 30 steps of matvecs that XLA fuses, and autodiff goes through them directly.
+# --- small dense linear algebra in plain jnp ops (no LAPACK / cuSolver custom calls).
+# Why: on CPU, jaxlib 0.10's batched LAPACK kernels fan the batch out over XLA's intra-op
+# thread pool and block waiting for it; two such kernels running at once on a 2-core
+# machine deadlock the pool (seen here at batch >= 2048: every worker parked in
+# jax::ParallelBatchMap; jax 0.11 builds compile that path out). On GPU each is a separate
+# batched library call that XLA cannot fuse. Sizes <= 8 are unrolled element by element;
+# larger ones loop (lax.fori_loop) over 8-wide block columns, each an unrolled 8x8 kernel
+# plus one masked full-size matmul. Measured on this 2-core CPU at batch 1024: masked
+# rank-1 sweeps were ~15x slower than LAPACK for 30x30, fully unrolled 30x30 code took
+# ~50 s to compile, and statically blocked code 5-10 s.
+
+_UNROLL_MAX = 8
+
 
 def _chol(a):
-    """Lower Cholesky factor of a symmetric positive definite (n, n) matrix (left-looking)."""
+    """Lower Cholesky factor of a symmetric positive definite (n, n) matrix."""
     n = a.shape[-1]
-    lo = jnp.zeros_like(a)
-    for j in range(n):
-        v = a[j:, j]
-        if j:
-            v = v - jnp.matmul(lo[j:, :j], lo[j, :j], precision=_HI)
-        lo = lo.at[j:, j].set(v / jnp.sqrt(v[0]))
-    return lo
+    if n <= _UNROLL_MAX:
+        idx = jnp.arange(n)
+
+        def col_step(k, carry):  # peel column k, rank-1 update of the rest (masked)
+            rem, lo = carry
+            col = jnp.where(idx >= k, rem[:, k] * jax.lax.rsqrt(rem[k, k]), 0.0)
+            return rem - col[:, None] * col[None, :], lo + col[:, None] * (idx == k)[None, :]
+
+        return jax.lax.fori_loop(0, n, col_step, (a, jnp.zeros_like(a)))[1]
+    a, n0 = _pad_eye(a)
+    n, bs = a.shape[-1], _UNROLL_MAX
+    below = jnp.arange(n)[:, None]
+
+    def body(kb, carry):  # right-looking over block columns, masked to full size
+        rem, lo = carry
+        k = kb * bs
+        lkk = _chol(jax.lax.dynamic_slice(rem, (k, k), (bs, bs)))
+        panel = _solve_lower(lkk, jax.lax.dynamic_slice(rem, (0, k), (n, bs)).T).T
+        panel = jnp.where(below >= k + bs, panel, 0.0)  # (n, bs): rows under the block
+        rem = rem - jnp.matmul(panel, panel.T, precision=_HI)
+        col = panel + jax.lax.dynamic_update_slice(jnp.zeros_like(panel), lkk, (k, 0))
+        return rem, jax.lax.dynamic_update_slice(lo, col, (0, k))
+
+    lo = jax.lax.fori_loop(0, n // bs, body, (a, jnp.zeros_like(a)))[1]
+    return lo[:n0, :n0]
+
+
+def _pad_eye(a):
+    """Pad (n, n) to a multiple of _UNROLL_MAX with an identity block; returns (a, n)."""
+    n = a.shape[-1]
+    pad = -n % _UNROLL_MAX
+    if pad:
+        a = jnp.eye(n + pad, dtype=a.dtype).at[:n, :n].set(a)
+    return a, n
+
+
+def _pad_rows(b, pad):
+    return jnp.concatenate([b, jnp.zeros((pad,) + b.shape[1:], b.dtype)]) if pad else b
 
 
 def _solve_lower(lo, b):
     """x with lo x = b; lo (n, n) lower triangular, b (n,) or (n, k)."""
     n = lo.shape[-1]
-    x = jnp.zeros_like(b)
-    for i in range(n):
-        r = b[i]
-        if i:
-            r = r - jnp.matmul(lo[i, :i], x[:i], precision=_HI)
-        x = x.at[i].set(r / lo[i, i])
-    return x
+    if n <= _UNROLL_MAX:
+        def row_step(i, x):  # rows >= i of x are still 0: the full-row product is exact
+            return x.at[i].set((b[i] - jnp.matmul(lo[i], x, precision=_HI)) / lo[i, i])
+
+        return jax.lax.fori_loop(0, n, row_step, jnp.zeros_like(b))
+    lo, n0 = _pad_eye(lo)
+    n, bs = lo.shape[-1], _UNROLL_MAX
+    b = _pad_rows(b, n - n0)
+
+    def body(kb, x):  # block rows >= k of x are still 0: full-width products are exact
+        k = kb * bs
+        rows = jax.lax.dynamic_slice_in_dim(lo, k, bs, axis=0)  # (bs, n)
+        r = jax.lax.dynamic_slice_in_dim(b, k, bs, axis=0) - jnp.matmul(rows, x, precision=_HI)
+        xk = _solve_lower(jax.lax.dynamic_slice(lo, (k, k), (bs, bs)), r)
+        return jax.lax.dynamic_update_slice_in_dim(x, xk, k, axis=0)
+
+    return jax.lax.fori_loop(0, n // bs, body, jnp.zeros_like(b))[:n0]
 
 
 def _solve_lower_t(lo, b):
     """x with lo^T x = b; lo (n, n) lower triangular, b (n,) or (n, k)."""
     n = lo.shape[-1]
-    x = jnp.zeros_like(b)
-    for i in reversed(range(n)):
-        r = b[i]
-        if i < n - 1:
-            r = r - jnp.matmul(lo[i + 1:, i], x[i + 1:], precision=_HI)
-        x = x.at[i].set(r / lo[i, i])
-    return x
+    if n <= _UNROLL_MAX:
+        def row_step(j, x):  # rows <= i of x are still 0
+            i = n - 1 - j
+            return x.at[i].set((b[i] - jnp.matmul(lo[:, i], x, precision=_HI)) / lo[i, i])
+
+        return jax.lax.fori_loop(0, n, row_step, jnp.zeros_like(b))
+    lo, n0 = _pad_eye(lo)
+    n, bs = lo.shape[-1], _UNROLL_MAX
+    b = _pad_rows(b, n - n0)
+    nb = n // bs
+
+    def body(j, x):  # block rows <= k of x are still 0
+        k = (nb - 1 - j) * bs
+        cols = jax.lax.dynamic_slice_in_dim(lo, k, bs, axis=1)  # (n, bs)
+        r = jax.lax.dynamic_slice_in_dim(b, k, bs, axis=0) - jnp.matmul(cols.T, x, precision=_HI)
+        xk = _solve_lower_t(jax.lax.dynamic_slice(lo, (k, k), (bs, bs)), r)
+        return jax.lax.dynamic_update_slice_in_dim(x, xk, k, axis=0)
+
+    return jax.lax.fori_loop(0, nb, body, jnp.zeros_like(b))[:n0]
 
 
 def _cho_solve(lo, b):
     """x with (lo lo^T) x = b."""
     return _solve_lower_t(lo, _solve_lower(lo, b))
+
+
+def _spd_inv(a):
+    """Inverse of a symmetric positive definite (n, n) matrix by Gauss-Jordan sweeps.
+
+    Symmetrically Jacobi-scaled first (unit diagonal), so that the huge/tiny diagonal of
+    the interior-point matrices costs no accuracy; no pivoting is needed for SPD input.
+    One n-step loop of rank-1 updates: far fewer sequential steps than a Cholesky
+    factorization followed by two triangular solves per right-hand side.
+    """
+    n = a.shape[-1]
+    idx = jnp.arange(n)
+    dsc = jax.lax.rsqrt(jnp.diagonal(a))
+    m = a * dsc[:, None] * dsc[None, :]
+
+    def body(k, m):
+        e = (idx == k).astype(m.dtype)
+        row = (m[k] * (1.0 - e) + e) / m[k, k]  # pivot row / pivot, with 1/pivot at k
+        col = m[:, k] * (1.0 - e)
+        m = m * (1.0 - e)[None, :] - col[:, None] * row[None, :]
+        return m * (1.0 - e)[:, None] + e[:, None] * row[None, :]
+
+    m = jax.lax.fori_loop(0, n, body, m)
+    return m * dsc[:, None] * dsc[None, :]
 
 
 def _safe_norm(x, axis=-1, keepdims=False):
@@ -195,12 +278,13 @@ def _ipm(a, b, zstar, iters: int):
     with b = -1 are always inactive. Returns (z, slack, lambda, residual).
 
     Newton steps are solved in constraint space, (A A^T + S/Lambda) dlambda = rhs
-    (m x m, Cholesky; dz = -r_d + A^T dlambda): as the iterates converge, S/Lambda goes
+    (m x m, Jacobi-scaled Gauss-Jordan inverse shared by the predictor and corrector;
+    dz = -r_d + A^T dlambda): as the iterates converge, S/Lambda goes
     to 0 on active rows (leaving the well-conditioned A_act A_act^T) and to infinity on
     inactive ones (a benign diagonal), whereas the primal form I + A^T (Lambda/S) A
     loses all float32 digits once Lambda/S passes ~1e6. S/Lambda is floored at
     100 * machine eps so that dependent active rows (an unloaded foot: its 8 rows span
-    5 dimensions) leave the matrix Cholesky-safe; the floor only makes the step
+    5 dimensions) leave the matrix safely invertible; the floor only makes the step
     slightly inexact (the residuals stay exact), so convergence continues.
     """
     m = a.shape[0]
@@ -215,11 +299,11 @@ def _ipm(a, b, zstar, iters: int):
         rd = z - zstar - _mm(a.T, lam)
         rp = _mm(a, z) - s - b
         inv_lam = 1.0 / jnp.maximum(lam, finfo.tiny)
-        chol = _chol(gram + jnp.diag(jnp.clip(s * inv_lam, floor, cap)))
+        kinv = _spd_inv(gram + jnp.diag(jnp.clip(s * inv_lam, floor, cap)))
         base = _mm(a, rd) - rp
 
         def solve(rc):
-            dlam = _cho_solve(chol, base + rc * inv_lam)
+            dlam = _mm(kinv, base + rc * inv_lam)
             dz = -rd + _mm(a.T, dlam)
             ds = _mm(a, dz) + rp
             return dz, ds, dlam
@@ -255,11 +339,11 @@ def _active_set_solve(a, zstar, active, refine: int = 3):
     gram = _mm(a, a.T) * act[:, None] * act[None, :]
     gram_exact = gram + jnp.diag(1.0 - act)
     delta = 1000.0 * jnp.finfo(dtype).eps
-    chol = _chol(gram_exact + delta * jnp.eye(m, dtype=dtype))
+    kinv = _spd_inv(gram_exact + delta * jnp.eye(m, dtype=dtype))
     rhs = -act * _mm(a, zstar)
-    lam = _cho_solve(chol, rhs)
+    lam = _mm(kinv, rhs)
     for _ in range(refine):
-        lam = lam + _cho_solve(chol, rhs - _mm(gram_exact, lam))
+        lam = lam + _mm(kinv, rhs - _mm(gram_exact, lam))
     lam = lam * act
     return zstar + _mm(a.T, lam), lam
 

@@ -1,0 +1,301 @@
+"""Training: brax PPO on the HRP-4 environment, with a run folder that survives interruptions.
+
+`train(TrainConfig, out_dir)`:
+  out_dir/config.json          resolved TrainConfig + EnvConfig (what was trained)
+  out_dir/checkpoints/<step>/  orbax checkpoints (brax's format: normalizer, policy, value
+                               params + the network config), one per evaluation
+  out_dir/metrics.csv          one row per evaluation: step, steps/s, every metric
+  out_dir/tb/                  TensorBoard events of the same
+  out_dir/summary.json         final evaluation summary
+
+`resume=True` restarts from the newest checkpoint in out_dir: the parameters and the
+observation normaliser are restored (brax restores no optimiser state: Adam's moments
+restart), the step counter continues from the checkpoint's step, and only the remaining
+timesteps are trained. Progress lost by an interruption is at most one evaluation
+interval (num_timesteps / num_evals).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+
+import jax
+
+from hrp4_mjx.compat import install_brax_shims
+from hrp4_mjx.env_config import APPROACHES, EnvConfig, make_env_config
+
+install_brax_shims()
+
+from brax.training import checkpoint as brax_checkpoint  # noqa: E402
+from brax.training.acme import running_statistics  # noqa: E402
+from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
+from brax.training.agents.ppo import train as ppo  # noqa: E402
+
+PRESETS = tuple(APPROACHES)
+
+
+def _on_gpu() -> bool:
+    return jax.default_backend() in ("gpu", "cuda", "rocm")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """PPO settings (report / DESIGN defaults) and the run's size. None = device default."""
+
+    preset: str = "approach3"
+    num_envs: int | None = None  # GPU 4096, CPU 16
+    num_timesteps: int | None = None  # GPU 20M agent steps, CPU 30k
+    seed: int = 0
+    learning_rate: float = 1e-3
+    entropy_cost: float = 0.01
+    discounting: float = 0.99
+    gae_lambda: float = 0.95
+    clipping_epsilon: float = 0.2
+    # brax's PPO loss weighs the value loss by 0.5 (x0.5 of the MSE): the report's w_C = 0.5
+    num_updates_per_batch: int = 4  # epochs per rollout (report: 2-10)
+    num_minibatches: int | None = None  # GPU 32, CPU 4
+    unroll_length: int = 20
+    batch_size: int | None = None  # GPU 1024, CPU 16
+    reward_scaling: float = 0.01  # rewards are O(1-100) per step, penalties -300
+    normalize_observations: bool = True
+    num_evals: int = 10  # also the checkpoint interval
+    num_eval_envs: int | None = None  # GPU 256, CPU 8
+    env_overrides: tuple = ()  # (key, value) pairs for EnvConfig
+
+    def resolved(self) -> "TrainConfig":
+        gpu = _on_gpu()
+        defaults = dict(num_envs=4096 if gpu else 16, num_timesteps=20_000_000 if gpu else 30_000,
+                        num_minibatches=32 if gpu else 4, batch_size=1024 if gpu else 16,
+                        num_eval_envs=256 if gpu else 8)
+        return dataclasses.replace(self, **{k: (getattr(self, k) if getattr(self, k) is not None else v)
+                                            for k, v in defaults.items()})
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; choose one of {list(PRESETS)}")
+        for name in ("num_envs", "num_timesteps", "num_minibatches", "batch_size", "num_eval_envs"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {v!r}")
+        for name in ("learning_rate", "clipping_epsilon", "reward_scaling"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"TrainConfig.{name} must be a finite number > 0, got {v!r}")
+        for name in ("discounting", "gae_lambda"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"TrainConfig.{name} must be in (0, 1], got {getattr(self, name)!r}")
+        if self.entropy_cost < 0:
+            raise ValueError(f"TrainConfig.entropy_cost must be >= 0, got {self.entropy_cost!r}")
+        for name in ("num_updates_per_batch", "unroll_length", "num_evals"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {getattr(self, name)!r}")
+        self.env_config()  # validates the env overrides too
+
+    def env_config(self) -> EnvConfig:
+        return make_env_config(self.preset, **dict(self.env_overrides))
+
+    def check_batch(self, devices: int) -> None:
+        """brax's divisibility rules, with the values that break them."""
+        c = self.resolved()
+        if c.num_envs % devices:
+            raise ValueError(f"num_envs = {c.num_envs} must be divisible by the {devices} local devices")
+        if (c.batch_size * c.num_minibatches) % c.num_envs:
+            raise ValueError(f"batch_size * num_minibatches = {c.batch_size} * {c.num_minibatches} must be "
+                             f"divisible by num_envs = {c.num_envs}")
+
+
+def network_factory(env_cfg: EnvConfig):
+    """The report's networks: policy and value MLPs 2x64 tanh, no bias on the action layer;
+    the hybrid Gaussian-Bernoulli head when the env has the gate."""
+    from hrp4_mjx import policy
+
+    make = policy.make_hybrid_ppo_networks if env_cfg.gate else policy.make_standard_ppo_networks
+    return make
+
+
+def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    if not os.path.isdir(ckpt_dir):
+        return None
+    steps = sorted(int(d) for d in os.listdir(ckpt_dir) if d.isdigit())
+    if not steps:
+        return None
+    return os.path.join(ckpt_dir, f"{steps[-1]:012d}"), steps[-1]
+
+
+class _Logger:
+    """metrics.csv + TensorBoard + a progress line with ETA."""
+
+    def __init__(self, run_dir: str, total_steps: int, step_offset: int, verbose: bool = True):
+        self.run_dir, self.total, self.offset, self.verbose = run_dir, total_steps, step_offset, verbose
+        self.csv_path = os.path.join(run_dir, "metrics.csv")
+        self.t0 = time.time()
+        self.last = (self.t0, step_offset)
+        self.fields = None
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(os.path.join(run_dir, "tb"))
+        except ImportError:  # tensorboardX is a dependency; keep training if it is absent
+            self.tb = None
+        self.rows = []
+
+    def __call__(self, step: int, metrics: dict):
+        step = int(step) + self.offset
+        now = time.time()
+        rate = (step - self.last[1]) / max(now - self.last[0], 1e-9)
+        self.last = (now, step)
+        row = {"step": step, "wall_s": now - self.t0, "steps_per_s": rate}
+        row.update({k: float(v) for k, v in metrics.items()})
+        self.rows.append(row)
+        new_file = not os.path.exists(self.csv_path)
+        if self.fields is None:
+            self.fields = list(row)
+        with open(self.csv_path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore")
+            if new_file:
+                writer.writeheader()
+            writer.writerow(row)
+        if self.tb is not None:
+            for k, v in row.items():
+                if k != "step":
+                    self.tb.add_scalar(k, v, step)
+            self.tb.flush()
+        if not self.verbose:
+            return
+        done = min(step / max(self.total, 1), 1.0)
+        eta = (now - self.t0) * (1 - done) / max(done - self.offset / max(self.total, 1), 1e-9)
+        key = {k: row.get(k) for k in ("eval/episode_reward", "eval/episode_plan_completed",
+                                        "eval/episode_level")}
+        text = " ".join(f"{k.split('/')[-1]}={v:.2f}" for k, v in key.items() if v is not None)
+        print(f"\r[train] {100 * done:5.1f}% step {step}/{self.total} {rate:.0f} steps/s "
+              f"ETA {eta / 60:.1f} min {text}", end="", file=sys.stderr, flush=True)
+
+
+def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
+    """Trains; returns (make_policy, params, summary dict)."""
+    from hrp4_mjx.env import HRP4Env, wrap_for_training
+
+    cfg = cfg.resolved()
+    cfg.check_batch(jax.local_device_count())
+    env_cfg = cfg.env_config()
+    os.makedirs(run_dir, exist_ok=True)
+    config_path = os.path.join(run_dir, "config.json")
+    resolved = {"train": dataclasses.asdict(cfg), "env": dataclasses.asdict(env_cfg)}
+    restore, offset = None, 0
+    if resume:
+        found = latest_checkpoint(run_dir)
+        if found is None:
+            raise ValueError(f"--resume: no checkpoint under {run_dir}/checkpoints")
+        restore, offset = found
+        with open(config_path) as f:
+            saved = json.load(f)
+        if saved["train"]["preset"] != cfg.preset:
+            raise ValueError(f"--resume: the run was trained with preset {saved['train']['preset']!r}, "
+                             f"not {cfg.preset!r}")
+    with open(config_path, "w") as f:
+        json.dump(resolved, f, indent=2, default=str)
+
+    remaining = cfg.num_timesteps - offset
+    if remaining <= 0:
+        raise ValueError(f"--resume: the checkpoint is at step {offset} >= num_timesteps = {cfg.num_timesteps}")
+    env = HRP4Env(env_cfg)
+    logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress)
+    ckpt_root = os.path.join(run_dir, "checkpoints")
+
+    def save_params(step, make_policy, params):
+        # named by the global step (brax counts the steps of this call only)
+        save_checkpoint(ckpt_root, int(step) + offset, params)
+
+    t0 = time.time()
+    make_policy, params, _ = ppo.train(
+        environment=env,
+        num_timesteps=remaining,
+        episode_length=env_cfg.max_agent_steps,
+        wrap_env_fn=wrap_for_training,
+        num_envs=cfg.num_envs,
+        num_eval_envs=cfg.num_eval_envs,
+        batch_size=cfg.batch_size,
+        num_minibatches=cfg.num_minibatches,
+        unroll_length=cfg.unroll_length,
+        num_updates_per_batch=cfg.num_updates_per_batch,
+        learning_rate=cfg.learning_rate,
+        entropy_cost=cfg.entropy_cost,
+        discounting=cfg.discounting,
+        gae_lambda=cfg.gae_lambda,
+        clipping_epsilon=cfg.clipping_epsilon,
+        reward_scaling=cfg.reward_scaling,
+        normalize_observations=cfg.normalize_observations,
+        num_evals=cfg.num_evals,
+        seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
+        network_factory=network_factory(env_cfg),
+        restore_checkpoint_path=restore,
+        progress_fn=logger,
+        policy_params_fn=save_params,
+    )
+    wall = time.time() - t0
+    last = logger.rows[-1] if logger.rows else {}
+    summary = {
+        "preset": cfg.preset, "device": str(jax.devices()[0].device_kind),
+        "num_envs": cfg.num_envs, "num_timesteps": cfg.num_timesteps, "resumed_from_step": offset,
+        "train_wall_s": wall, "steps_per_s": remaining / wall,
+        "final_eval": {k: v for k, v in last.items() if k.startswith("eval/")},
+    }
+    with open(os.path.join(run_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    if progress:
+        print(file=sys.stderr)
+    return make_policy, params, summary
+
+
+def save_checkpoint(root: str, step: int, params) -> str:
+    """Orbax checkpoint of (normalizer, policy, value) params at root/<step:012d>, the
+    layout brax's `checkpoint.load` and ppo.train's `restore_checkpoint_path` read.
+    Written to a temporary name and renamed, so an interruption never leaves a
+    half-written newest checkpoint."""
+    from flax.training import orbax_utils
+    from orbax import checkpoint as ocp
+
+    path = os.path.join(os.path.abspath(root), f"{step:012d}")
+    tmp = path + ".tmp"
+    ocp.PyTreeCheckpointer().save(tmp, params, force=True,
+                                  save_args=orbax_utils.save_args_from_target(params))
+    if os.path.exists(path):
+        import shutil
+
+        shutil.rmtree(path)
+    os.replace(tmp, path)
+    return path
+
+
+def load_policy(run_dir: str, deterministic: bool = True):
+    """(policy_fn(obs, key) -> (action, extras), params) from a run's newest checkpoint.
+
+    brax 0.14.2's `checkpoint.load_policy` fails for stock configs, so the networks are
+    rebuilt from the run's config.json with the same factory, and the parameters are
+    restored with orbax through brax's `checkpoint.load`.
+    """
+    found = latest_checkpoint(run_dir)
+    if found is None:
+        raise ValueError(f"no checkpoint under {run_dir}/checkpoints")
+    with open(os.path.join(run_dir, "config.json")) as f:
+        saved = json.load(f)
+    env_cfg = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["env"].items()})
+    from hrp4_mjx.env import HRP4Env
+
+    env = HRP4Env.sizes_only(env_cfg)
+    preprocess = running_statistics.normalize if saved["train"]["normalize_observations"] else (
+        lambda x, y: x)
+    networks = network_factory(env_cfg)(env["observation_size"], env["action_size"],
+                                        preprocess_observations_fn=preprocess)
+    params = brax_checkpoint.load(found[0])
+    make_policy = ppo_networks.make_inference_fn(networks)
+    return make_policy(params, deterministic=deterministic), params
+
+

@@ -1,0 +1,98 @@
+"""End-to-end PPO on the CPU: tiny runs (a few hundred agent steps) that exercise the run
+folder, checkpoints, resume and the policy loader, for the standard and the hybrid head.
+Slow by nature (each ppo.train compiles the env step twice): one run per head, shared."""
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hrp4_mjx import training
+
+TINY = dict(num_envs=4, batch_size=4, num_minibatches=2, unroll_length=5, num_updates_per_batch=1,
+            num_evals=3, num_eval_envs=2)
+
+
+def _cfg(preset, steps, **kw):
+    return training.TrainConfig(preset=preset, num_timesteps=steps,
+                                env_overrides=(("disturbances", False), ("max_agent_steps", 60)),
+                                **{**TINY, **kw})
+
+
+@pytest.fixture(scope="module")
+def standard_run(tmp_path_factory):
+    run = str(tmp_path_factory.mktemp("a3"))
+    make_policy, params, summary = training.train(_cfg("approach3", 200), run, progress=True)
+    return run, make_policy, params, summary
+
+
+def test_run_folder_and_checkpoints(standard_run):
+    run, _, _, summary = standard_run
+    with open(os.path.join(run, "config.json")) as f:
+        cfg = json.load(f)
+    assert cfg["train"]["preset"] == "approach3" and cfg["env"]["xi"] == 0.9
+    ckpts = sorted(os.listdir(os.path.join(run, "checkpoints")))
+    assert len(ckpts) >= 2 and all(c.isdigit() for c in ckpts)
+    assert int(ckpts[-1]) >= 200
+    with open(os.path.join(run, "metrics.csv")) as f:
+        rows = f.read().splitlines()
+    assert rows[0].startswith("step,") and len(rows) >= 3
+    assert "eval/episode_reward/state" in rows[0] and "eval/episode_termination/fall" in rows[0]
+    assert os.path.isdir(os.path.join(run, "tb")) and os.listdir(os.path.join(run, "tb"))
+    assert summary["steps_per_s"] > 0 and "eval/episode_reward" in summary["final_eval"]
+
+
+def test_restored_policy_acts_like_the_trained_one(standard_run):
+    run, make_policy, params, _ = standard_run
+    policy, restored = training.load_policy(run, deterministic=True)
+    trained = make_policy(params, deterministic=True)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (5, 27))
+    a1, _ = trained(obs, jax.random.PRNGKey(1))
+    a2, _ = policy(obs, jax.random.PRNGKey(2))
+    np.testing.assert_allclose(np.asarray(a1), np.asarray(a2), atol=1e-6)
+    # the policy's action layer has no bias (report / seed code)
+    last = params[1]["params"]
+    names = sorted(last)
+    assert "bias" not in last[names[-1]]
+
+
+def test_resume_continues_from_the_saved_step(standard_run, tmp_path):
+    run, _, params, _ = standard_run
+    import shutil
+
+    copy = str(tmp_path / "resumed")
+    shutil.copytree(run, copy)
+    saved = max(int(c) for c in os.listdir(os.path.join(copy, "checkpoints")))
+    _, resumed_params, summary = training.train(_cfg("approach3", saved + 200), copy, resume=True,
+                                                progress=True)
+    assert summary["resumed_from_step"] == saved
+    steps = sorted(int(c) for c in os.listdir(os.path.join(copy, "checkpoints")))
+    assert steps[-1] >= saved + 200 and steps[0] == 0
+    # training went on from the checkpoint's normaliser state (its count kept growing)
+    assert int(np.asarray(resumed_params[0].count)) > int(np.asarray(params[0].count))
+    with pytest.raises(ValueError, match="no checkpoint"):
+        training.train(_cfg("approach3", 100), str(tmp_path / "empty"), resume=True)
+
+
+def test_hybrid_head_trains_and_checkpoints(tmp_path):
+    run = str(tmp_path / "hybrid")
+    make_policy, params, summary = training.train(_cfg("hybrid", 200), run, progress=False)
+    policy, _ = training.load_policy(run, deterministic=True)
+    obs = jnp.zeros((3, 27))
+    action, _ = policy(obs, jax.random.PRNGKey(0))
+    assert action.shape == (3, 4)  # dx, dy, dtheta, gate
+    assert set(np.unique(np.asarray(action[:, -1]))) <= {-1.0, 1.0}  # the deterministic gate
+    trained, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))
+    np.testing.assert_allclose(np.asarray(trained), np.asarray(action), atol=1e-6)
+
+
+def test_bad_config_fails_before_compiling():
+    with pytest.raises(ValueError, match="preset"):
+        training.TrainConfig(preset="approach7")
+    with pytest.raises(ValueError, match="xi"):
+        training.TrainConfig(env_overrides=(("xi", 2.0),))
+    with pytest.raises(ValueError, match="divisible"):
+        training.TrainConfig(num_envs=6, batch_size=4, num_minibatches=1).check_batch(1)

@@ -1,0 +1,1 @@
+"""Training entry point: `python -m train` (see hrp4_mjx.training)."""
