@@ -69,6 +69,9 @@ class ControllerConfig:
     id_ipm_tol: float = 1e-4
     # exact active-set solves after the IPM (each after the first re-derives the set)
     id_polish_iters: int = 2
+    # dense kernels of the ID solver: "auto" (cuSolver/cuBLAS on GPU, plain jnp on CPU,
+    # where jax 0.10's batched LAPACK calls can deadlock XLA's thread pool), "jnp", "library"
+    id_linalg: str = "auto"
 
     # Kalman filter (per axis, state [c, c_dot, z]): Q = q I, R = diag(r)
     kf_q: float = 1.0
@@ -97,5 +100,8 @@ class ControllerConfig:
         if not 0.0 < self.mpc_admm_alpha < 2.0:
             raise ValueError(
                 f"ControllerConfig.mpc_admm_alpha must be in (0, 2), got {self.mpc_admm_alpha!r}")
+        if self.id_linalg not in ("auto", "jnp", "library"):
+            raise ValueError("ControllerConfig.id_linalg must be auto, jnp or library, "
+                             f"got {self.id_linalg!r}")
         if self.step_height < 0:
             raise ValueError(f"ControllerConfig.step_height must be >= 0, got {self.step_height!r}")

@@ -306,7 +306,9 @@ class HRP4Env(Env):
         cur = curriculum.update_curriculum(cfg, info["curriculum"], completed, terminated)
         metrics = {f"reward/{k}": jnp.nan_to_num(terms[k]) for k in rewards.REWARD_NAMES}
         metrics.update({f"termination/{r}": v.astype(jnp.float32) for r, v in reasons.items()})
-        metrics.update({"level": cur.level.astype(jnp.float32),
+        # per-episode sums of these (brax's episode metrics) are: the level at the end of
+        # the episode, success (0/1), pushes received
+        metrics.update({"level": jnp.where(done, cur.level, 0).astype(jnp.float32),
                         "plan_completed": completed.astype(jnp.float32),
                         "pushes": (info["push_ticks_left"] > 0).astype(jnp.float32),
                         "displacement_norm": jnp.linalg.norm(disp_info.applied_first[:2])})

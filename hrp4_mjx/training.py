@@ -204,7 +204,8 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
 
     remaining = cfg.num_timesteps - offset
     if remaining <= 0:
-        raise ValueError(f"--resume: the checkpoint is at step {offset} >= num_timesteps = {cfg.num_timesteps}")
+        raise ValueError(f"--resume: the checkpoint is at step {offset} >= "
+                         f"num_timesteps = {cfg.num_timesteps}")
     env = HRP4Env(env_cfg)
     logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress)
     ckpt_root = os.path.join(run_dir, "checkpoints")

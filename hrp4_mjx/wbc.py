@@ -41,6 +41,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax.scipy.linalg import solve_triangular
 
 from hrp4_mjx.config import ControllerConfig
 
@@ -245,8 +246,6 @@ def _spd_inv(a):
     """
     n = a.shape[-1]
     idx = jnp.arange(n)
-    dsc = jax.lax.rsqrt(jnp.diagonal(a))
-    m = a * dsc[:, None] * dsc[None, :]
 
     def body(k, m):
         e = (idx == k).astype(m.dtype)
@@ -255,8 +254,46 @@ def _spd_inv(a):
         m = m * (1.0 - e)[None, :] - col[:, None] * row[None, :]
         return m * (1.0 - e)[:, None] + e[:, None] * row[None, :]
 
-    m = jax.lax.fori_loop(0, n, body, m)
-    return m * dsc[:, None] * dsc[None, :]
+    return _jacobi_scaled(lambda m: jax.lax.fori_loop(0, n, body, m), a)
+
+
+def _jacobi_scaled(inv, a):
+    dsc = jax.lax.rsqrt(jnp.diagonal(a))
+    return inv(a * dsc[:, None] * dsc[None, :]) * dsc[:, None] * dsc[None, :]
+
+
+class _Linalg:
+    """The dense kernels the solver uses, from one implementation.
+
+    "jnp": the plain-jnp kernels above (required on CPU with jax 0.10, see above).
+    "library": LAPACK / cuSolver / cuBLAS custom calls. Measured on one H100 (jax 0.11.2,
+    float32, this solver): 1.9 / 4.2 / 13.5 ms at batch 1024 / 8192 / 32768 against
+    7.5 / 8.8 / 22 ms for "jnp", whose loops become sequential kernel launches.
+    """
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        if kind == "jnp":
+            self.chol, self.solve_lower, self.solve_lower_t = _chol, _solve_lower, _solve_lower_t
+            self.spd_inv = _spd_inv
+        else:
+            self.chol = jnp.linalg.cholesky
+            self.solve_lower = lambda lo, b: solve_triangular(lo, b, lower=True)
+            self.solve_lower_t = lambda lo, b: solve_triangular(lo, b, lower=True, trans="T")
+            self.spd_inv = lambda a: _jacobi_scaled(jnp.linalg.inv, a)
+
+    def cho_solve(self, lo, b):
+        return self.solve_lower_t(lo, self.solve_lower(lo, b))
+
+
+def _linalg(cfg: ControllerConfig) -> _Linalg:
+    """cfg.id_linalg: "auto" (library on GPU/TPU, jnp on CPU), "jnp" or "library"."""
+    kind = cfg.id_linalg
+    if kind == "auto":
+        kind = "jnp" if jax.default_backend() == "cpu" else "library"
+    if kind not in ("jnp", "library"):
+        raise ValueError(f"ControllerConfig.id_linalg must be auto, jnp or library, got {kind!r}")
+    return _Linalg(kind)
 
 
 def _safe_norm(x, axis=-1, keepdims=False):
@@ -271,7 +308,7 @@ def _max_step(v, dv):
     return jnp.minimum(1.0, jnp.min(ratio))
 
 
-def _ipm(a, b, zstar, iters: int):
+def _ipm(a, b, zstar, iters: int, la: _Linalg):
     """Mehrotra predictor-corrector IPM for min 1/2||z - z*||^2 s.t. a z >= b.
 
     a (m, n), b (m,), z* (n,), scaled so slacks and multipliers are O(1). Zero rows
@@ -299,7 +336,7 @@ def _ipm(a, b, zstar, iters: int):
         rd = z - zstar - _mm(a.T, lam)
         rp = _mm(a, z) - s - b
         inv_lam = 1.0 / jnp.maximum(lam, finfo.tiny)
-        kinv = _spd_inv(gram + jnp.diag(jnp.clip(s * inv_lam, floor, cap)))
+        kinv = la.spd_inv(gram + jnp.diag(jnp.clip(s * inv_lam, floor, cap)))
         base = _mm(a, rd) - rp
 
         def solve(rc):
@@ -325,7 +362,7 @@ def _ipm(a, b, zstar, iters: int):
     return z, s, lam, res
 
 
-def _active_set_solve(a, zstar, active, refine: int = 3):
+def _active_set_solve(a, zstar, active, la: _Linalg, refine: int = 3):
     """Exact projection of z* onto {z : a_i z = 0, i active}: z = z* + a^T lambda.
 
     (m,) lambda solves (A_act A_act^T) lambda_act = -A_act z* (inactive lambda = 0). The
@@ -339,7 +376,7 @@ def _active_set_solve(a, zstar, active, refine: int = 3):
     gram = _mm(a, a.T) * act[:, None] * act[None, :]
     gram_exact = gram + jnp.diag(1.0 - act)
     delta = 1000.0 * jnp.finfo(dtype).eps
-    kinv = _spd_inv(gram_exact + delta * jnp.eye(m, dtype=dtype))
+    kinv = la.spd_inv(gram_exact + delta * jnp.eye(m, dtype=dtype))
     rhs = -act * _mm(a, zstar)
     lam = _mm(kinv, rhs)
     for _ in range(refine):
@@ -348,7 +385,7 @@ def _active_set_solve(a, zstar, active, refine: int = 3):
     return zstar + _mm(a.T, lam), lam
 
 
-def _polish(a_n, qmat, zs, active, mu: float, d: float):
+def _polish(a_n, qmat, zs, active, mu: float, d: float, la: _Linalg):
     """Exact solve on the active set identified by the IPM, with its dual check.
 
     a_n (16, 12) unit cone rows in z, qmat (12, 12) (w = Q z), zs (12,), active (16,) bool.
@@ -373,7 +410,7 @@ def _polish(a_n, qmat, zs, active, mu: float, d: float):
     rows = jnp.where(unloaded[:, None, None], eq, a_n.reshape(2, 8, -1)).reshape(16, -1)
     eq_mask = jnp.asarray([True] * 5 + [False] * 3)
     mask = jnp.where(unloaded[:, None], eq_mask[None, :], active.reshape(2, 8)).reshape(16)
-    z, lam = _active_set_solve(rows, zs, mask)
+    z, lam = _active_set_solve(rows, zs, mask, la)
 
     def dual_ok(tol_abs, tol_rel):
         lam2 = lam.reshape(2, 8)
@@ -401,6 +438,7 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     Cost: one 30x30 Cholesky + a handful of 6x6 factorizations, cfg.id_ipm_iters
     interior-point iterations on 12 variables / 16 rows, one 16x16 active-set solve.
     """
+    la = _linalg(cfg)
     mass, bias = problem.mass_matrix, problem.bias
     dtype = mass.dtype
     nv = mass.shape[-1]
@@ -412,15 +450,15 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     sw = jnp.sqrt(problem.task_weight)
     aw = sw[:, None] * problem.task_jac
     h = _mm(aw.T, aw)
-    lh = _chol(h)
+    lh = la.chol(h)
     mb = mass[:N_BASE]
-    e = _solve_lower(lh, mb.T)  # (nv, 6) = Lh^{-1} M_b^T
+    e = la.solve_lower(lh, mb.T)  # (nv, 6) = Lh^{-1} M_b^T
     s_b = _mm(e.T, e)  # M_b H^{-1} M_b^T, formed as E^T E: symmetric PSD by construction
-    rs = _chol(s_b)
-    xu = _cho_solve(lh, _mm(aw.T, sw * problem.task_acc))  # unconstrained qdd
+    rs = la.chol(s_b)
+    xu = la.cho_solve(lh, _mm(aw.T, sw * problem.task_acc))  # unconstrained qdd
     ru = _mm(mb, xu)
     # qdd = xu + gq @ Rs^{-1} (r - ru), gq = H^{-1} M_b^T Rs^{-T}
-    gq = _solve_lower_t(lh, _solve_lower(rs, e.T).T)
+    gq = la.solve_lower_t(lh, la.solve_lower(rs, e.T).T)
 
     # --- 3. wrench coordinates: range(B^T) / null(B), swing foot masked.
     act = problem.contact_active.astype(dtype)
@@ -430,27 +468,27 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     n_act = act[0] + act[1]
     flight = n_act < 0.5
     double = n_act > 1.5
-    lb = _chol(_mm(bm, bm.T) + jnp.where(flight, 1.0, 0.0) * eye6)
-    v1 = _solve_lower(lb, bm).T  # (12, 6) = B^T Lb^{-T}; swing rows exactly 0
+    lb = la.chol(_mm(bm, bm.T) + jnp.where(flight, 1.0, 0.0) * eye6)
+    v1 = la.solve_lower(lb, bm).T  # (12, 6) = B^T Lb^{-T}; swing rows exactly 0
     # Double support: null(B) = span [I; -T], T = B_r^{-1} B_l, orthonormalised.
     # T = B_r^{-1} B_l by normal equations: B_r is a wrench transform (rotations and a
     # ~0.8 m lever arm), cond ~2, so squaring it costs nothing in float32.
     b_r_safe = jnp.where(double, b_r, eye6)
-    t = _cho_solve(_chol(_mm(b_r_safe.T, b_r_safe)), _mm(b_r_safe.T, b_l))
-    l2 = _chol(eye6 + _mm(t.T, t))
-    v2_ds = _solve_lower(l2, jnp.concatenate([eye6, -t], axis=0).T).T
+    t = la.cho_solve(la.chol(_mm(b_r_safe.T, b_r_safe)), _mm(b_r_safe.T, b_l))
+    l2 = la.chol(eye6 + _mm(t.T, t))
+    v2_ds = la.solve_lower(l2, jnp.concatenate([eye6, -t], axis=0).T).T
     # Single support: null(B) = the swing foot's coordinates, exactly.
     v2_ss = jnp.where(act[0] > 0.5,
                       jnp.concatenate([zero6, eye6], axis=0),
                       jnp.concatenate([eye6, zero6], axis=0))
     v2 = jnp.where(double, v2_ds, v2_ss)
 
-    f = _solve_lower(rs, _mm(bm, v1))  # (6, 6)
-    hvec = _solve_lower(rs, bias[:N_BASE] + ru)
-    l11 = _chol(_mm(f.T, f) + eps * eye6)
-    z1s = _solve_lower(l11, _mm(f.T, hvec))
+    f = la.solve_lower(rs, _mm(bm, v1))  # (6, 6)
+    hvec = la.solve_lower(rs, bias[:N_BASE] + ru)
+    l11 = la.chol(_mm(f.T, f) + eps * eye6)
+    z1s = la.solve_lower(l11, _mm(f.T, hvec))
     zstar = jnp.concatenate([z1s, jnp.zeros((N_BASE,), dtype)])
-    q1 = _solve_lower(l11, v1.T).T  # V1 L11^{-T}
+    q1 = la.solve_lower(l11, v1.T).T  # V1 L11^{-T}
     qmat = jnp.concatenate([q1, v2 / jnp.sqrt(eps)], axis=1)  # (12, 12): w = Q z
 
     # --- cone rows in z, unit-normalised; rows of an inactive foot are 0 z >= -1.
@@ -469,7 +507,7 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
 
     # --- 4. IPM (no gradient) -> active set -> exact solve (carries the gradient).
     z_ipm, s_ipm, l_ipm, res = _ipm(jax.lax.stop_gradient(a_n), jax.lax.stop_gradient(b_n),
-                                     jax.lax.stop_gradient(zs), cfg.id_ipm_iters)
+                                     jax.lax.stop_gradient(zs), cfg.id_ipm_iters, la)
     active = (l_ipm > s_ipm) & (row_on > 0.5)
     # Primal-dual active-set corrections (no gradient): in float32 the IPM can leave a
     # weakly inactive row marked active with a small negative multiplier; re-deriving
@@ -477,7 +515,7 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     # drops it. An unloaded foot (opposite pair active) keeps its set.
     sg = jax.lax.stop_gradient
     for _ in range(cfg.id_polish_iters - 1):
-        z_k, l_k, _ = _polish(sg(a_n), sg(qmat), sg(zs), active, cfg.mu, 0.5 * cfg.foot_size)
+        z_k, l_k, _ = _polish(sg(a_n), sg(qmat), sg(zs), active, cfg.mu, 0.5 * cfg.foot_size, la)
         slack_k = _mm(sg(a_n), z_k) - sg(b_n)
         act8 = active.reshape(2, 4, 2)
         unloaded = jnp.repeat(jnp.any(act8[..., 0] & act8[..., 1], axis=-1), N_CONE)
@@ -486,7 +524,7 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     # rows (the two feet's CoP rows seen through the internal-force coordinates) give
     # multipliers ~1e2 at unit slack scale, and float32 rounding in the solve scales
     # with them.
-    z_pol, l_pol, dual_ok = _polish(a_n, qmat, zs, active, cfg.mu, 0.5 * cfg.foot_size)
+    z_pol, l_pol, dual_ok = _polish(a_n, qmat, zs, active, cfg.mu, 0.5 * cfg.foot_size, la)
     slack_pol = _mm(a_n, z_pol) - b_n
     tol_pol = cfg.id_tol * (1.0 + jnp.max(jnp.abs(l_pol)))
     polished = (jnp.all(slack_pol >= -tol_pol) & dual_ok(tol_pol, cfg.id_tol)
@@ -509,7 +547,7 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
 
     # --- back-substitute qdd and tau.
     r = _mm(bm, w.reshape(12)) - bias[:N_BASE]
-    qdd = xu + _mm(gq, _solve_lower(rs, r - ru))
+    qdd = xu + _mm(gq, la.solve_lower(rs, r - ru))
     tau_full = _mm(mass, qdd) + bias - _mm(jc.reshape(12, nv).T, w.reshape(12))
     tau = tau_full[N_BASE:]
 
