@@ -55,15 +55,8 @@ class Measurement:
 
 @functools.lru_cache(maxsize=8)
 def _ancestor_dof_mask(robot: Robot) -> np.ndarray:
-    """(nbody, nv) bool: dof k moves body b (k belongs to b or one of its ancestors)."""
-    model = robot.mj_model
-    mask = np.zeros((model.nbody, model.nv), dtype=bool)
-    for b in range(model.nbody):
-        p = b
-        while p > 0:
-            mask[b, model.dof_bodyid == p] = True
-            p = model.body_parentid[p]
-    return mask
+    """(nbody, nv) bool: dof k moves body b (b is in the subtree of dof k's body)."""
+    return _subtree_membership(robot)[robot.mj_model.dof_bodyid].T
 
 
 def _quat_dof_mask(robot: Robot) -> np.ndarray:
