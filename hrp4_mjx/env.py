@@ -69,7 +69,8 @@ class HRP4Env(Env):
         self.cfg = cfg or EnvConfig()
         self.ctrl = controller or ctl.make_controller(load_robot())
         robot, ccfg = self.ctrl.robot, self.ctrl.cfg
-        self.pool = curriculum.plan_pool(self.cfg)
+        # evaluation: one plan (which may be a validation plan); training: the pool
+        self.pool = (self.cfg.eval_plan,) if self.cfg.eval_plan else curriculum.plan_pool(self.cfg)
         vrefs, lengths = [], []
         for name in self.pool:
             rows = np.asarray(plan_lib.NAMED_PLANS[name], np.float32)
@@ -117,13 +118,18 @@ class HRP4Env(Env):
     def _new_episode(self, key, level):
         cfg, ccfg, robot = self.cfg, self.ctrl.cfg, self.ctrl.robot
         k_plan, k_tx, k_ty = jax.random.split(key, 3)
-        plan_index = curriculum.sample_plan_index(k_plan, level, cfg)
+        if cfg.eval_plan:
+            plan_index = jnp.zeros((), jnp.int32)
+        else:
+            plan_index = curriculum.sample_plan_index(k_plan, level, cfg)
         plan = plan_lib.make_plan(self._pool_vrefs[plan_index], self._pool_lengths[plan_index],
                                   robot.init_left_sole, robot.init_right_sole, ccfg)
         lo, hi = curriculum.slope_range(level, cfg)
         mag = jax.random.uniform(k_tx, (2,), minval=lo, maxval=hi)
         sign = jnp.where(jax.random.bernoulli(k_ty, 0.5, (2,)), 1.0, -1.0)
         slope = mag * sign
+        if cfg.fixed_slope_x is not None:
+            slope = jnp.array([cfg.fixed_slope_x, cfg.fixed_slope_y], jnp.float32)
         walker = self._init_walker.replace(controller=self._init_walker.controller.replace(plan=plan))
         return walker, plan, plan_index, slope
 

@@ -86,6 +86,11 @@ class EnvConfig:
     training_plans: tuple = TRAINING_PLANS
     default_plan: str = "straight"
 
+    # --- evaluation scenarios (never used in training) -------------------------------
+    eval_plan: str = ""  # non-empty: every episode walks this named plan (validation plans allowed)
+    fixed_slope_x: float | None = None  # rad about x; with fixed_slope_y replaces the sampled slope
+    fixed_slope_y: float | None = None
+
     def __post_init__(self):
         _validate(self)
 
@@ -123,6 +128,15 @@ def _validate(cfg: EnvConfig) -> None:
     if not 0 <= cfg.start_level <= cfg.max_level:
         fail("start_level", f"must be in [0, max_level = {cfg.max_level}]")
     from hrp4_mjx.plan import NAMED_PLANS  # local: plan imports nothing from here
+
+    if cfg.eval_plan and cfg.eval_plan not in NAMED_PLANS:
+        fail("eval_plan", f"unknown plan; choose one of {sorted(NAMED_PLANS)}")
+    if (cfg.fixed_slope_x is None) != (cfg.fixed_slope_y is None):
+        fail("fixed_slope_x", "fixed_slope_x and fixed_slope_y are set together")
+    for name in ("fixed_slope_x", "fixed_slope_y"):
+        v = getattr(cfg, name)
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and abs(v) < 0.5):
+            fail(name, "must be a finite angle within (-0.5, 0.5) rad")
 
     for plan in tuple(cfg.training_plans) + (cfg.default_plan,):
         if plan not in NAMED_PLANS:

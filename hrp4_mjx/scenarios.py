@@ -1,0 +1,35 @@
+"""The report's evaluation scenarios (section 4) as named EnvConfig overrides.
+
+Pushes as in the report: 50-150 N with 3% probability per agent step (full range: the
+curriculum is off and its level fixed where the push range is full), on the torso, the
+base or the swing foot. Slopes are gravity tilts (rad about x, about y).
+"""
+
+from __future__ import annotations
+
+import math
+
+from hrp4_mjx.env_config import EnvConfig, make_env_config
+
+_PUSHES = dict(disturbances=True, push_probability=0.03, push_force_min=50.0, push_force_max=150.0,
+               curriculum=False, start_level=EnvConfig.force_full_level)
+_FLAT = dict(fixed_slope_x=0.0, fixed_slope_y=0.0)
+_NO_PUSHES = dict(push_probability=0.0)
+
+SCENARIOS = {
+    "sim1": dict(eval_plan="straight", **_PUSHES, **_FLAT),
+    "sim2": dict(eval_plan="spot", **_PUSHES, **_FLAT),
+    "sim3": dict(eval_plan="straight", **_PUSHES, fixed_slope_x=math.radians(3.0),
+                 fixed_slope_y=math.radians(1.0)),
+    "sim4": dict(eval_plan="validation", **_PUSHES, **_FLAT),
+    "sim5_pushes": dict(eval_plan="validation", anti_collision=True, **_PUSHES, **_FLAT),
+    "sim5_slope": dict(eval_plan="validation", anti_collision=True, **{**_PUSHES, **_NO_PUSHES},
+                       fixed_slope_x=math.radians(3.0), fixed_slope_y=math.radians(1.0)),
+}
+
+
+def scenario_config(name: str, approach: str = "approach3", **overrides) -> EnvConfig:
+    """EnvConfig of a scenario for an approach (the agent's action layout)."""
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {sorted(SCENARIOS)}")
+    return make_env_config(approach, **{**SCENARIOS[name], **overrides})

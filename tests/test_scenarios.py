@@ -1,0 +1,42 @@
+"""Scenario configs equal the report's parameters (section 4)."""
+
+import math
+
+import pytest
+
+from hrp4_mjx import curriculum
+from hrp4_mjx.scenarios import SCENARIOS, scenario_config
+
+
+def test_scenarios_match_the_report():
+    for name in SCENARIOS:
+        cfg = scenario_config(name)
+        lo, hi = curriculum.push_force_range(cfg.start_level, cfg)
+        if name == "sim5_slope":
+            assert cfg.push_probability == 0.0
+        else:
+            assert cfg.push_probability == 0.03 and (lo, hi) == (50.0, 150.0)
+        assert not cfg.curriculum and cfg.disturbances
+    assert scenario_config("sim1").eval_plan == "straight"
+    assert scenario_config("sim2").eval_plan == "spot"
+    assert scenario_config("sim4").eval_plan == "validation"
+    sim3 = scenario_config("sim3")
+    assert sim3.eval_plan == "straight"
+    assert math.degrees(sim3.fixed_slope_x) == pytest.approx(3.0)
+    assert math.degrees(sim3.fixed_slope_y) == pytest.approx(1.0)
+    for name in ("sim1", "sim2", "sim4", "sim5_pushes"):
+        assert scenario_config(name).fixed_slope_x == 0.0
+    assert scenario_config("sim5_pushes").anti_collision and scenario_config("sim5_slope").anti_collision
+    assert not scenario_config("sim4").anti_collision
+    assert scenario_config("sim3", "hybrid").gate
+
+
+def test_bad_scenario_names_and_eval_settings():
+    with pytest.raises(ValueError, match="sim9"):
+        scenario_config("sim9")
+    from hrp4_mjx.env_config import make_env_config
+
+    with pytest.raises(ValueError, match="eval_plan"):
+        make_env_config(eval_plan="moonwalk")
+    with pytest.raises(ValueError, match="together"):
+        make_env_config(fixed_slope_x=0.1)
