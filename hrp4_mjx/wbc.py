@@ -25,15 +25,27 @@ support), so the problem is reduced exactly before any iteration:
    rounding noise). Whitening z1 = L11^T y1 (L11 L11^T = F^T F + eps I), z2 = sqrt(eps) y2
    turns the QP into a projection onto a polyhedral cone,
        min_z ||z - z*||^2  s.t.  A z >= 0     (16 rows, unit-normalised, swing rows off),
-   which is solved at the scale |z*| = 1 (the solution is positively homogeneous in z*).
-4. A fixed number of Mehrotra predictor-corrector interior-point iterations (stop-
-   gradient), then one exact solve on the active set they identify (lambda > slack),
-   kept only if it is primal and dual feasible. Gradients flow through the active-set
-   solve only: that is the exact implicit derivative of the QP solution wherever the
-   active set is locally constant (strict complementarity).
+   solved at the scale where the slacks of z* are O(1) (the solution is positively
+   homogeneous in z*; scaling by |z*| instead would leave eps-level multipliers).
+4. cfg.id_ipm_iters Mehrotra predictor-corrector interior-point iterations (stop-
+   gradient; Newton systems in constraint space), then cfg.id_polish_iters exact solves
+   on the active set (lambda > slack; each after the first re-derives the set from the
+   previous solve, a primal-dual active-set step). An unloaded support foot (f_z = 0:
+   its 8 rows are dependent) is solved as 5 equalities with a closed-form dual-cone
+   check. The last solve is kept only if primal and dual feasible, else the IPM iterate.
+   Gradients flow through the last active-set solve only: that is the exact implicit
+   derivative of the QP solution wherever the active set is locally constant.
+5. The wrench is clipped into the cones (a rounding-level move) and qdd, tau are
+   recomputed from it, so the floating-base dynamics hold to rounding.
 
-Everything is dense small linear algebra (Cholesky of 30x30, 6x6, 12x12, 16x16) with
-static shapes and iteration counts: jit-, vmap- and grad-friendly. No jax.jit here.
+Measured (tests/test_wbc.py, float32 against a float64 quadprog oracle, 12 IPM
+iterations): states of a real walk p50 1.4e-4 / p95 4e-4 / max 9e-4 N*m; random
+near-walk states with 4x task accelerations (saturated CoPs, unloaded feet) p95 5e-3 /
+max 1e-2 N*m. Float64: 1e-11 N*m.
+
+Everything is dense small linear algebra (30x30, 16x16, 6x6) with static shapes and
+iteration counts: jit-, vmap- and grad-friendly. No jax.jit here. Dense kernels: see
+_Linalg (plain jnp on CPU, cuSolver/cuBLAS on GPU).
 """
 
 from __future__ import annotations
@@ -133,11 +145,12 @@ def cone_matrix(mu: float, foot_size: float, dtype=jnp.float32) -> jax.Array:
 # thread pool and block waiting for it; two such kernels running at once on a 2-core
 # machine deadlock the pool (seen here at batch >= 2048: every worker parked in
 # jax::ParallelBatchMap; jax 0.11 builds compile that path out). On GPU each is a separate
-# batched library call that XLA cannot fuse. Sizes <= 8 are unrolled element by element;
-# larger ones loop (lax.fori_loop) over 8-wide block columns, each an unrolled 8x8 kernel
-# plus one masked full-size matmul. Measured on this 2-core CPU at batch 1024: masked
-# rank-1 sweeps were ~15x slower than LAPACK for 30x30, fully unrolled 30x30 code took
-# ~50 s to compile, and statically blocked code 5-10 s.
+# batched library call, so on GPU "auto" keeps the library (see _Linalg). Sizes <= 8 are
+# masked column/row sweeps in a lax.fori_loop; larger ones loop over 8-wide block
+# columns (an 8x8 kernel plus one masked full-size matmul each). Measured on this 2-core
+# CPU at batch 1024: masked rank-1 sweeps were ~15x slower than LAPACK for 30x30, fully
+# unrolled code took ~50 s to compile, statically blocked code 5-10 s; this layout
+# compiles the whole solver in ~4 s and runs it at ~100 us/robot (LAPACK: ~60 us).
 
 _UNROLL_MAX = 8
 
@@ -435,8 +448,10 @@ def _clip_to_cone(w, mu: float, d: float):
 def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     """Solve one ID QP (vmap for a batch). Differentiable w.r.t. every problem field.
 
-    Cost: one 30x30 Cholesky + a handful of 6x6 factorizations, cfg.id_ipm_iters
-    interior-point iterations on 12 variables / 16 rows, one 16x16 active-set solve.
+    Cost per robot (defaults, counted): ~0.3 Mflop = task Hessian J^T W J 56k + rest of
+    the qdd elimination 27k + wrench coordinates 20k + 12 interior-point iterations
+    12.5k each (a 16x16 Gauss-Jordan inverse is 8k of it) + 2 active-set solves 17k each.
+    Fixed: no data-dependent control flow.
     """
     la = _linalg(cfg)
     mass, bias = problem.mass_matrix, problem.bias
@@ -447,21 +462,23 @@ def solve_id(problem: IdProblem, cfg: ControllerConfig) -> IdSolution:
     zero6 = jnp.zeros((N_BASE, N_BASE), dtype)
 
     # --- 1-2. qdd by equality-constrained least squares, affine in r = B w - bias_b.
-    sw = jnp.sqrt(problem.task_weight)
-    aw = sw[:, None] * problem.task_jac
-    h = _mm(aw.T, aw)
+    # H = J^T W J, g = J^T W a formed without sqrt(W): a zero weight (a task switched
+    # off) must not give an infinite derivative.
+    wj = problem.task_weight[:, None] * problem.task_jac
+    h = _mm(wj.T, problem.task_jac)
+    h = 0.5 * (h + h.T)
     lh = la.chol(h)
     mb = mass[:N_BASE]
     e = la.solve_lower(lh, mb.T)  # (nv, 6) = Lh^{-1} M_b^T
     s_b = _mm(e.T, e)  # M_b H^{-1} M_b^T, formed as E^T E: symmetric PSD by construction
     rs = la.chol(s_b)
-    xu = la.cho_solve(lh, _mm(aw.T, sw * problem.task_acc))  # unconstrained qdd
+    xu = la.cho_solve(lh, _mm(wj.T, problem.task_acc))  # unconstrained qdd
     ru = _mm(mb, xu)
     # qdd = xu + gq @ Rs^{-1} (r - ru), gq = H^{-1} M_b^T Rs^{-T}
     gq = la.solve_lower_t(lh, la.solve_lower(rs, e.T).T)
 
     # --- 3. wrench coordinates: range(B^T) / null(B), swing foot masked.
-    act = problem.contact_active.astype(dtype)
+    act = (problem.contact_active > 0.5).astype(dtype)  # {0, 1}: a foot is in or out
     jc = problem.contact_jac * act[:, None, None]
     b_l, b_r = jc[0, :, :N_BASE].T, jc[1, :, :N_BASE].T  # (6, 6) sole wrench -> base force
     bm = jnp.concatenate([b_l, b_r], axis=1)  # (6, 12)

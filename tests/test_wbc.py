@@ -145,17 +145,18 @@ def test_float32_torques_match_oracle(name, model, problem_sets, oracle_solution
 
 @pytest.mark.parametrize("kind", ["jnp", "library"])
 def test_linalg_kernels(kind, model, problem_sets, oracle_solutions):
-    """Both dense-kernel implementations (cfg.id_linalg) meet the oracle. Small batches:
-    jax 0.10's CPU LAPACK path can deadlock at batch >= ~2048 (see wbc._Linalg)."""
+    """Both dense-kernel implementations (cfg.id_linalg) meet the oracle. Unbatched calls:
+    jax 0.10's CPU LAPACK kernels fan a batch out over XLA's thread pool and can deadlock
+    it (see wbc._Linalg); with batch 1 they cannot."""
     cfg = dataclasses.replace(CFG, id_linalg=kind)
-    fn = jax.jit(jax.vmap(lambda p: solve_id(p, cfg)))
+    fn = jax.jit(lambda p: solve_id(p, cfg))
     limit = model.actuator_ctrlrange[:, 1]
     for name in ("walk", "stress"):
-        ps = _take(problem_sets[name], slice(0, 64))
-        sol = jax.device_get(fn(_to_problem(ps, jnp.float32)))
-        err = np.abs(np.asarray(sol.tau, np.float64) - oracle_solutions[name]["tau"][:64])
-        assert np.all(sol.ok), (kind, name)
-        assert (err / limit).max() <= 0.02 and err.max() <= 0.5, (kind, name, err.max())
+        for i in range(12):
+            sol = fn(_to_problem(_take(problem_sets[name], i), jnp.float32))
+            err = np.abs(np.asarray(sol.tau, np.float64) - oracle_solutions[name]["tau"][i])
+            assert bool(sol.ok), (kind, name, i)
+            assert (err / limit).max() <= 0.02 and err.max() <= 0.5, (kind, name, i, err.max())
 
 
 def test_walk_set_has_both_modes(problem_sets):
