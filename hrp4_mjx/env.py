@@ -100,15 +100,15 @@ class HRP4Env(Env):
 
     @property
     def single_obs_size(self) -> int:
-        return OBS_SIZE + (6 if self.cfg.angular_momentum_obs else 0)
+        return self.sizes_only(self.cfg)["observation_size"] // self.cfg.frame_stack
 
     @property
     def observation_size(self) -> int:
-        return self.single_obs_size * self.cfg.frame_stack
+        return self.sizes_only(self.cfg)["observation_size"]
 
     @property
     def action_size(self) -> int:
-        return 3 + int(self.cfg.learn_xi) + int(self.cfg.gate)
+        return self.sizes_only(self.cfg)["action_size"]
 
     @property
     def backend(self) -> str:

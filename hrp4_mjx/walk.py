@@ -90,6 +90,15 @@ def make_batched_chunk(ctrl: ctl.Controller, opts: WalkOptions, num_ticks: int):
     return jax.jit(jax.vmap(chunk))
 
 
+def _landings(plan: plan_lib.Plan):
+    """[(footstep index k, landing tick, foot 0/1)] for footsteps 2..n-1: the tick in the
+    middle of the double support after the swing that lands on k (the sole has settled)."""
+    n = int(plan.num_steps)
+    start, ss, ds = (np.asarray(a) for a in (plan.start_tick, plan.ss_ticks, plan.ds_ticks))
+    left = np.asarray(plan.support_left)
+    return [(j + 1, int(start[j] + ss[j] + ds[j] // 2), 0 if left[j + 1] else 1) for j in range(1, n - 1)]
+
+
 def footstep_errors(plan: plan_lib.Plan, sole_xy: np.ndarray) -> np.ndarray:
     """Distance (m) between each planned footstep 2..n-1 and where that sole landed.
 
@@ -97,18 +106,10 @@ def footstep_errors(plan: plan_lib.Plan, sole_xy: np.ndarray) -> np.ndarray:
     swing (the sole has settled). sole_xy: (T, 2, 2) [tick, foot (left, right), xy].
     Returns (n - 2,) errors; NaN for footsteps whose landing tick was not reached.
     """
-    n = int(plan.num_steps)
-    start, ss, ds = (np.asarray(a) for a in (plan.start_tick, plan.ss_ticks, plan.ds_ticks))
-    pose, left = np.asarray(plan.pose), np.asarray(plan.support_left)
-    errors = []
-    for j in range(1, n - 1):
-        land = start[j] + ss[j] + ds[j] // 2
-        foot = 0 if left[j + 1] else 1
-        if land >= sole_xy.shape[0]:
-            errors.append(np.nan)
-            continue
-        errors.append(float(np.linalg.norm(sole_xy[land, foot] - pose[j + 1, :2])))
-    return np.asarray(errors)
+    pose = np.asarray(plan.pose)
+    return np.asarray([float(np.linalg.norm(sole_xy[land, foot] - pose[k, :2]))
+                       if land < sole_xy.shape[0] else np.nan
+                       for k, land, foot in _landings(plan)])
 
 
 def run_walk(ctrl: ctl.Controller, opts: WalkOptions, progress=None) -> dict:
@@ -193,14 +194,7 @@ def landed_soles(plan: plan_lib.Plan, sole_pos: np.ndarray, sole_yaw: np.ndarray
 
     sole_pos: (T, 2, 3), sole_yaw: (T, 2): one robot's recorded soles.
     """
-    n = int(plan.num_steps)
-    start, ss, ds = (np.asarray(a) for a in (plan.start_tick, plan.ss_ticks, plan.ds_ticks))
-    left = np.asarray(plan.support_left)
     landed = [(f, *sole_pos[0, f, :2], sole_yaw[0, f]) for f in (0, 1)]
-    for j in range(1, n - 1):
-        land = start[j] + ss[j] + ds[j] // 2
-        if land >= sole_pos.shape[0]:
-            break
-        foot = 0 if left[j + 1] else 1
-        landed.append((foot, *sole_pos[land, foot, :2], sole_yaw[land, foot]))
+    landed += [(foot, *sole_pos[land, foot, :2], sole_yaw[land, foot])
+               for _, land, foot in _landings(plan) if land < sole_pos.shape[0]]
     return landed
