@@ -1,4 +1,5 @@
-"""Entry points: `python -m eval walk ...`, `python -m eval bench ...`.
+"""Entry points: `python -m eval walk | bench | bench-env | scenario | sweep-slope | sweep-push
+| render | report`.
 
 Thin: flags -> config -> library call -> files.
 """
@@ -108,6 +109,146 @@ def cmd_bench_env(args) -> int:
     return 0
 
 
+def _float_grid(text: str):
+    """"a,b,c" or "start:stop:step" (inclusive) -> list of floats >= 0."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(v) for v in text.split(":"))
+            if step <= 0 or stop < start:
+                raise ValueError
+            values = [start + i * step for i in range(int(round((stop - start) / step)) + 1)]
+        else:
+            values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a,b,c or start:stop:step with step > 0, got {text!r}") from None
+    if not values or min(values) < 0:
+        raise argparse.ArgumentTypeError(f"grid values must be >= 0, got {text!r}")
+    return values
+
+
+def _agent(checkpoint):
+    from hrp4_mjx import evaluate
+
+    if checkpoint is None:
+        return evaluate.nominal_agent()
+    if not os.path.isdir(checkpoint):
+        raise ValueError(f"--checkpoint {checkpoint!r} is not a run folder")
+    return evaluate.load_agent(checkpoint)
+
+
+def _log(s):
+    print(s, file=sys.stderr, flush=True)
+
+
+def _write_json(path, obj):
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=2)
+
+
+def scenario_outputs(agent, scenario, episodes, out, seed=0, residual_gate=False, record=1):
+    """Runs a scenario and writes metrics.json + the report's plots into `out`."""
+    from eval import plots
+    from hrp4_mjx import evaluate
+
+    os.makedirs(out, exist_ok=True)
+    metrics, res = evaluate.run_scenario(agent, scenario, episodes, seed=seed, record=record,
+                                         residual_gate=residual_gate, log=_log)
+    _write_json(os.path.join(out, "metrics.json"), metrics)
+    title = f"{scenario}, {agent.name}, episode 0 ({'success' if res['success'][0] else 'failed'})"
+    plots.plot_scenario_footsteps(os.path.join(out, "footsteps.png"), res, 0, title=title)
+    dt_step = res["env"].cfg.ticks_per_step * res["env"].ctrl.cfg.dt_s
+    plots.plot_time_series(os.path.join(out, "time_series.png"), res, 0, dt_step=dt_step,
+                           threshold=res["env"].cfg.residual_threshold, title=title)
+    return metrics, res
+
+
+def cmd_scenario(args) -> int:
+    agent = _agent(args.checkpoint)
+    metrics, _ = scenario_outputs(agent, args.scenario, args.episodes, args.out, seed=args.seed,
+                                  residual_gate=args.residual_gate)
+    print(json.dumps(metrics, indent=2))
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from eval import plots
+    from hrp4_mjx import evaluate
+
+    agents = [_agent(c) for c in (args.checkpoint or [None])]
+    if args.nominal and args.checkpoint:
+        agents.insert(0, evaluate.nominal_agent())
+    os.makedirs(args.out, exist_ok=True)
+    sweeps = []
+    for agent in agents:
+        if args.command == "sweep-slope":
+            sw = evaluate.sweep_slope(agent, args.angles, args.episodes, plan=args.plan, seed=args.seed,
+                                      log=_log)
+        else:
+            sw = evaluate.sweep_push(agent, args.forces, args.episodes, directions=args.directions,
+                                     plan=args.plan, push_step=args.push_step, body=args.body,
+                                     seed=args.seed, log=_log)
+        sweeps.append(sw)
+    kind = "slope" if args.command == "sweep-slope" else "push"
+    _write_json(os.path.join(args.out, f"sweep_{kind}.json"), sweeps)
+    plots.plot_sweep_polygon(os.path.join(args.out, f"sweep_{kind}.png"), sweeps,
+                             title=f"maximum {kind} ({args.episodes} episodes per point, plan {args.plan})")
+    print(json.dumps([{k: sw[k] for k in ("agent", "limits")} for sw in sweeps], indent=2))
+    return 0
+
+
+def pushes_from_trace(tr: dict, episode: int, ticks_per_step: int) -> list:
+    """Pushes of a recorded episode as render.py's dicts (start/end tick, point, force)."""
+    import numpy as np
+
+    live = tr["live"][episode].astype(bool)
+    active = tr["push_active"][episode][live].reshape(-1)
+    pushes, t = [], 0
+    while t < len(active):
+        if active[t]:
+            end = t
+            while end < len(active) and active[end]:
+                end += 1
+            k = t // ticks_per_step
+            pushes.append({"start": t, "end": end, "point": np.asarray(tr["push_point"][episode][live][k]),
+                           "force": np.asarray(tr["push_force"][episode][live][k])})
+            t = end
+        else:
+            t += 1
+    return pushes
+
+
+def cmd_render(args) -> int:
+    import numpy as np
+
+    from hrp4_mjx import evaluate, render
+
+    if args.width % 2 or args.height % 2 or args.width < 2 or args.height < 2:
+        raise ValueError(f"--width/--height must be even and >= 2, got {args.width}x{args.height}")
+    if args.stride < 1:
+        raise ValueError(f"--stride must be >= 1, got {args.stride}")
+    agent = _agent(args.checkpoint)
+    metrics, res = evaluate.run_scenario(agent, args.scenario, 1, seed=args.seed, record=1,
+                                         residual_gate=args.residual_gate, log=_log)
+    tr, env = res["trace"], res["env"]
+    live = tr["live"][0].astype(bool)
+    qpos = tr["qpos"][0][live].reshape(-1, tr["qpos"].shape[-1])
+    com = tr["com_pos"][0][live].reshape(-1, 3)
+    n = int(res["num_steps"][0])
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
+    info = render.render_rollout(env.ctrl.robot.mj_model, np.asarray(qpos), args.out,
+                                 planned_footsteps=res["nominal_pose"][0][:n],
+                                 actual_footsteps=res["plan_pose"][0][:n],
+                                 pushes=pushes_from_trace(tr, 0, env.cfg.ticks_per_step),
+                                 com_path=np.asarray(com), frame_stride=args.stride,
+                                 width=args.width, height=args.height)
+    info.update({"scenario": args.scenario, "agent": agent.name, "success": bool(res["success"][0]),
+                 "ticks": int(qpos.shape[0])})
+    print(json.dumps(info, indent=2, default=str))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eval", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -139,7 +280,53 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     p.set_defaults(fn=cmd_bench_env)
 
+    p = sub.add_parser("scenario", help="success rate and the report's plots on a scenario")
+    p.add_argument("--checkpoint", help="run folder of a trained agent (none = nominal IS-MPC)")
+    p.add_argument("--scenario", required=True, help="sim1 | sim2 | sim3 | sim4 | sim5_pushes | sim5_slope")
+    p.add_argument("--episodes", type=int, default=256)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--residual-gate", action="store_true",
+                   help="the agent acts only while the residual observer flags a disturbance")
+    p.add_argument("--out", required=True)
+    p.set_defaults(fn=cmd_scenario)
+
+    for name, helptext in (("sweep-slope", "maximum slope per direction (Figs. 22-23)"),
+                           ("sweep-push", "maximum push per direction (Fig. 24)")):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("--checkpoint", action="append", help="run folder (repeatable; none = nominal)")
+        p.add_argument("--nominal", action="store_true", help="also sweep the nominal IS-MPC")
+        p.add_argument("--episodes", type=int, default=16, help="episodes per grid point")
+        p.add_argument("--plan", default="straight")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--out", required=True)
+        if name == "sweep-slope":
+            p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:1"), help="degrees")
+        else:
+            p.add_argument("--forces", type=_float_grid, default=_float_grid("0:300:25"), help="N")
+            p.add_argument("--directions", type=int, default=8)
+            p.add_argument("--push-step", type=int, default=40, help="agent step of the push")
+            p.add_argument("--body", default="torso", help="torso | base")
+        p.set_defaults(fn=cmd_sweep)
+
+    p = sub.add_parser("render", help="headless mp4 of one scenario episode (EGL / OSMesa)")
+    p.add_argument("--checkpoint", help="run folder of a trained agent (none = nominal IS-MPC)")
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--residual-gate", action="store_true")
+    p.add_argument("--stride", type=int, default=4, help="render every k-th tick (4 -> 25 fps)")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--out", required=True, help="video path (.mp4)")
+    p.set_defaults(fn=cmd_render)
+
     args = parser.parse_args(argv)
+    if getattr(args, "episodes", 1) < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    if getattr(args, "scenario", None) is not None:
+        from hrp4_mjx.scenarios import SCENARIOS
+
+        if args.scenario not in SCENARIOS:
+            parser.error(f"--scenario {args.scenario!r}: choose one of {sorted(SCENARIOS)}")
     try:
         return args.fn(args)
     except ValueError as e:

@@ -51,3 +51,119 @@ def plot_footsteps(path, plan, sole_xy_yaw_landed, com_xy, title=""):
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+# ---- scenario evaluation plots (report section 4-5) ----------------------------------
+
+def plot_scenario_footsteps(path, res: dict, episode: int = 0, title: str = ""):
+    """Nominal footsteps dashed and filled, executed (displaced) footsteps outlined, CoM
+    dotted, pushes as arrows at their application point scaled 1/100 (1 m per 100 N)."""
+    tr = res["trace"]
+    live = tr["live"][episode].astype(bool)
+    n = int(res["num_steps"][episode])
+    nominal, actual = res["nominal_pose"][episode], res["plan_pose"][episode]
+    left = res["plan_support_left"][episode]
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for j in range(n):
+        colour = LEFT_COLOUR if left[j] else RIGHT_COLOUR
+        _sole(ax, *nominal[j], colour, True)
+        ax.patches[-1].set_linestyle("--")
+        _sole(ax, *actual[j], colour, False)
+    com = tr["com_pos"][episode][live].reshape(-1, 3)
+    ax.plot(com[:, 0], com[:, 1], ":", color=COM_COLOUR, linewidth=2)
+    active = tr["push_active"][episode][live].any(-1)
+    onsets = np.nonzero(active & ~np.concatenate([[False], active[:-1]]))[0]
+    for k in onsets:
+        p, f = tr["push_point"][episode][live][k], tr["push_force"][episode][live][k]
+        ax.annotate("", xy=(p[0], p[1]), xytext=(p[0] - f[0] / 100, p[1] - f[1] / 100),
+                    arrowprops=dict(arrowstyle="-|>", color="k", linewidth=1.5))
+    handles = [mpatches.Patch(color=LEFT_COLOUR, alpha=0.35, label="nominal left (filled)"),
+               mpatches.Patch(color=RIGHT_COLOUR, alpha=0.35, label="nominal right (filled)"),
+               mpatches.Patch(facecolor="none", edgecolor="k", label="executed (outline)"),
+               plt.Line2D([], [], linestyle=":", color=COM_COLOUR, label="CoM"),
+               plt.Line2D([], [], color="k", marker=">", label="push (1 m = 100 N)")]
+    ax.legend(handles=handles, loc="best", fontsize=8)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.margins(0.1)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_time_series(path, res: dict, episode: int = 0, dt_step: float = 0.1, threshold=None,
+                     title: str = ""):
+    """Per agent step over time: xi, p(act) (hybrid) and whether the agent acted; per tick:
+    the residual r(t) with its threshold and the pushes shaded."""
+    tr = res["trace"]
+    live = tr["live"][episode].astype(bool)
+    steps = int(live.sum())
+    t_step = np.arange(steps) * dt_step
+    r = tr["residual"][episode][:steps].reshape(-1)
+    ticks = r.shape[0]
+    t_tick = np.arange(ticks) * dt_step / tr["residual"].shape[-1]
+    push = tr["push_active"][episode][:steps].reshape(-1)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    axes[0].plot(t_step, tr["xi"][episode][:steps], color="tab:purple")
+    axes[0].set_ylabel("xi")
+    axes[0].set_ylim(-0.05, 1.05)
+    axes[1].plot(t_step, tr["p_act"][episode][:steps], color="tab:orange", label="p(act)")
+    axes[1].step(t_step, tr["acted"][episode][:steps], where="post", color="k", alpha=0.5,
+                 label="acted (displacement applied)")
+    axes[1].set_ylabel("p(act) / gate")
+    axes[1].set_ylim(-0.05, 1.05)
+    axes[1].legend(loc="upper right", fontsize=8)
+    axes[2].plot(t_tick, r, color="tab:blue", label="r(t)")
+    if threshold is not None:
+        axes[2].axhline(threshold, color="tab:red", linestyle="--", label="threshold")
+        axes[2].axhline(-threshold, color="tab:red", linestyle="--")
+    axes[2].fill_between(t_tick, 0, 1, where=push > 0, transform=axes[2].get_xaxis_transform(),
+                         color="k", alpha=0.15, label="push")
+    axes[2].set_ylabel("residual r [m^2/s]")
+    axes[2].set_xlabel("t [s]")
+    axes[2].legend(loc="upper right", fontsize=8)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_sweep_polygon(path, sweeps: list, title: str = ""):
+    """Report Figs. 22-24: per agent, the limit per direction as a polygon (solid: every
+    episode succeeds up to there; dotted: at least one does)."""
+    fig, ax = plt.subplots(figsize=(6, 6))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    unit = sweeps[0]["unit"]
+    for i, sw in enumerate(sweeps):
+        dirs = list(sw["limits"])
+        if sw["kind"] == "slope":
+            unit_vec = {"+X": (1, 0), "-X": (-1, 0), "+Y": (0, 1), "-Y": (0, -1)}
+            order = [d for d in ("+X", "+Y", "-X", "-Y") if d in dirs]
+            vecs = [unit_vec[d] for d in order]
+        else:
+            order = sorted(dirs, key=float)
+            vecs = [(np.cos(np.radians(float(d))), np.sin(np.radians(float(d)))) for d in order]
+        for which, style in (("all", "-"), ("any", ":")):
+            pts = np.array([[v[0] * sw["limits"][d][which], v[1] * sw["limits"][d][which]]
+                            for d, v in zip(order, vecs, strict=True)])
+            pts = np.vstack([pts, pts[:1]])
+            ax.plot(pts[:, 0], pts[:, 1], style, color=colours[i % len(colours)], marker="o",
+                    label=f"{sw['agent']} ({'all' if which == 'all' else 'any'} succeed)")
+    ax.axhline(0, color="k", linewidth=0.5)
+    ax.axvline(0, color="k", linewidth=0.5)
+    ax.set_aspect("equal")
+    label = "slope rising along" if sweeps[0]["kind"] == "slope" else "push towards"
+    ax.set_xlabel(f"{label} x [{unit}]")
+    ax.set_ylabel(f"{label} y [{unit}]")
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -32,7 +32,7 @@ from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers.training import VmapWrapper
 
 from hrp4_mjx import controller as ctl
-from hrp4_mjx import curriculum, displacement, disturbances, kinematics, rewards, walk
+from hrp4_mjx import curriculum, displacement, disturbances, kinematics, residual, rewards, walk
 from hrp4_mjx import plan as plan_lib
 from hrp4_mjx import robot as robot_lib
 from hrp4_mjx.env_config import EnvConfig
@@ -79,6 +79,9 @@ class HRP4Env(Env):
             lengths.append(len(rows))
         self._pool_vrefs = jnp.asarray(np.stack(vrefs))  # (P, S, 3)
         self._pool_lengths = jnp.asarray(lengths, jnp.int32)
+        self.residual_params = residual.make_residual_params(
+            ccfg, gain=self.cfg.residual_gain, threshold=self.cfg.residual_threshold,
+            window=self.cfg.residual_window)
         self._init_walker = ctl.init_walker(self.ctrl, ctl.build_plan(self.ctrl, self.cfg.default_plan))
         self._push_bodies = np.array([disturbances.body_id(robot, "torso"), robot.base_body,
                                       int(robot.mj_model.site_bodyid[robot.left_sole_site]),
@@ -163,13 +166,17 @@ class HRP4Env(Env):
             "steps": jnp.zeros((), jnp.int32),
             "last_step_index": jnp.zeros((), jnp.int32),
             "truncation": jnp.zeros(()),
+            # energy-based residual observer (unprimed: its first tick only records E, P)
+            "residual": residual.init_residual(self.residual_params),
+            "residual_flag": jnp.zeros((), bool),
         }
 
     def _zero_metrics(self):
         m = {f"reward/{k}": jnp.zeros(()) for k in rewards.REWARD_NAMES}
         m.update({f"termination/{r}": jnp.zeros(()) for r in REASONS})
         m.update({"level": jnp.zeros(()), "plan_completed": jnp.zeros(()), "pushes": jnp.zeros(()),
-                  "displacement_norm": jnp.zeros(())})
+                  "displacement_norm": jnp.zeros(()), "com_vel_error": jnp.zeros(()),
+                  "intervened": jnp.zeros(()), "residual_flagged": jnp.zeros(())})
         return m
 
     # ---- observation ------------------------------------------------------------------
@@ -216,6 +223,14 @@ class HRP4Env(Env):
 
     # ---- step ---------------------------------------------------------------------------
     def step(self, state: State, action: jax.Array) -> State:
+        state, aux = self.advance(state, action)
+        return self._reset_where_done(state, aux["reset_key"])
+
+    def advance(self, state: State, action: jax.Array) -> tuple[State, dict]:
+        """One agent step WITHOUT the reset: the returned state is the episode's own state
+        after the step (done set, but not yet replaced by a fresh episode), plus `aux`:
+        the key of the reset and a per-step trace for evaluation (per tick: CoM, ZMP,
+        residual r and its flag; the step's push, xi and gate). `step` = this + reset."""
         cfg, ccfg, robot = self.cfg, self.ctrl.cfg, self.ctrl.robot
         info = dict(state.info)
         walker: ctl.WalkerState = state.pipeline_state
@@ -226,6 +241,8 @@ class HRP4Env(Env):
         delta = action[:3] * cfg.action_bound
         xi = displacement.map_xi(action[3], cfg) if cfg.learn_xi else jnp.asarray(cfg.xi, jnp.float32)
         gate = (action[-1] > 0.0).astype(jnp.float32) if cfg.gate else jnp.ones(())
+        if cfg.residual_gate:  # evaluation: act only while the observer flags a disturbance
+            gate = gate * info["residual_flag"].astype(jnp.float32)
         timing = plan_lib.step_timing(cs.plan, cs.tick)
         new_plan, disp_info = displacement.displace_plan(cs.plan, info["nominal_plan"], timing, delta, xi,
                                                          gate, cfg)
@@ -240,18 +257,24 @@ class HRP4Env(Env):
         push_force = info["push_force"]
         push_torque = jnp.cross(info["push_offset"], push_force)
         bodies = jnp.arange(robot.mj_model.nbody)[:, None] == info["push_body"]
+        push_point = walker.data.xipos[info["push_body"]] + info["push_offset"]
+        res_params = self.residual_params
 
         def tick(carry, _):
-            w, ticks_left = carry
+            w, ticks_left, res = carry
             active = ticks_left > 0
             push = jnp.where(bodies & active, jnp.concatenate([push_force, push_torque])[None, :], 0.0)
             w = w.replace(data=w.data.replace(xfrc_applied=slope_w + push))
             w, tinfo = ctl.control_tick(self.ctrl, w)
-            return (w, ticks_left - 1), tinfo
+            res, r, flag = residual.residual_step(res_params, res, residual.inputs_from_tick(tinfo),
+                                                  ccfg.dt_s)
+            return (w, ticks_left - 1, res), (tinfo, r, flag, active, w.data.qpos)
 
-        (walker, ticks_left), tinfo = jax.lax.scan(tick, (walker, info["push_ticks_left"]), None,
-                                                   length=cfg.ticks_per_step)
+        (walker, ticks_left, res_state), (tinfo, res_r, res_flag, push_active, qpos) = jax.lax.scan(
+            tick, (walker, info["push_ticks_left"], info["residual"]), None, length=cfg.ticks_per_step)
         info["push_ticks_left"] = jnp.maximum(ticks_left, 0)
+        info["residual"] = res_state
+        info["residual_flag"] = res_flag[-1]
 
         # --- what happened ---
         cs = walker.controller
@@ -317,7 +340,10 @@ class HRP4Env(Env):
         metrics.update({"level": jnp.where(done, cur.level, 0).astype(jnp.float32),
                         "plan_completed": completed.astype(jnp.float32),
                         "pushes": (info["push_ticks_left"] > 0).astype(jnp.float32),
-                        "displacement_norm": jnp.linalg.norm(disp_info.applied_first[:2])})
+                        "displacement_norm": jnp.linalg.norm(disp_info.applied_first[:2]),
+                        "com_vel_error": jnp.nan_to_num(jnp.linalg.norm(com_vel[:2] - vref_world[:2])),
+                        "intervened": gate * (jnp.max(jnp.abs(delta)) > 0),
+                        "residual_flagged": jnp.any(res_flag).astype(jnp.float32)})
 
         # --- observation of the continuing episode ---
         info["curriculum"] = cur
@@ -326,31 +352,43 @@ class HRP4Env(Env):
                     ang_mom=l_now)
         obs1 = self._observe(walker, info, meas)
         stack = jnp.concatenate([info["obs_history"][self.single_obs_size:], obs1])
-
-        # --- reset where done (fresh episode, fresh randomness) ---
-        level = cur.level if cfg.curriculum else jnp.asarray(cfg.start_level, jnp.int32)
-        fresh_walker, fresh_plan, fresh_index, fresh_slope = self._new_episode(k_reset, level)
-        fresh_info = self._fresh_info(key, cur, fresh_plan, fresh_index, fresh_slope)
-        fresh_obs1 = self._observe(fresh_walker, fresh_info, self._initial_meas())
-        fresh_stack = jnp.tile(fresh_obs1, (cfg.frame_stack,))
-        fresh_info["obs_history"] = fresh_stack
         info["obs_history"] = stack
         info["rng"] = key
         info["truncation"] = truncated.astype(jnp.float32)
+        trace = {"com_pos": tinfo.com_pos, "zmp": tinfo.zmp_measured, "residual": res_r,
+                 "residual_flag": res_flag, "push_active": push_active, "push_point": push_point,
+                 "push_force": push_force, "xi": xi, "acted": metrics["intervened"],
+                 "step_index": timing.index,
+                 "qpos": qpos}
+        out = State(pipeline_state=walker, obs=stack, reward=reward, done=done.astype(jnp.float32),
+                    metrics=metrics, info=info)
+        return out, {"reset_key": k_reset, "trace": trace}
+
+    def _reset_where_done(self, state: State, k_reset: jax.Array) -> State:
+        """Replace a finished episode (done) by a fresh one: new plan from the curriculum,
+        slope, randomness; the whole controller state re-initialised."""
+        cfg, info = self.cfg, state.info
+        done = state.done > 0
+        cur = info["curriculum"]
+        level = cur.level if cfg.curriculum else jnp.asarray(cfg.start_level, jnp.int32)
+        fresh_walker, fresh_plan, fresh_index, fresh_slope = self._new_episode(k_reset, level)
+        fresh_info = self._fresh_info(info["rng"], cur, fresh_plan, fresh_index, fresh_slope)
+        fresh_obs1 = self._observe(fresh_walker, fresh_info, self._initial_meas())
+        fresh_stack = jnp.tile(fresh_obs1, (cfg.frame_stack,))
+        fresh_info["obs_history"] = fresh_stack
         fresh_info["truncation"] = info["truncation"]
 
         def pick(a, b):
             return jnp.where(done, a, b)
 
-        walker = jax.tree_util.tree_map(pick, fresh_walker, walker)
-        obs = pick(fresh_stack, stack)
+        walker = jax.tree_util.tree_map(pick, fresh_walker, state.pipeline_state)
+        obs = pick(fresh_stack, state.obs)
         keep_keys = ("truncation", "steps")
         # keys the env does not own (added by wrappers) pass through untouched
         new_info = {k: (info[k] if k in keep_keys or k not in fresh_info
                         else jax.tree_util.tree_map(pick, fresh_info[k], info[k]))
                     for k in info}
-        return State(pipeline_state=walker, obs=obs, reward=reward, done=done.astype(jnp.float32),
-                     metrics=metrics, info=new_info)
+        return state.replace(pipeline_state=walker, obs=obs, info=new_info)
 
     # ---- helpers ------------------------------------------------------------------------
     def _maybe_push(self, info, key, timing):

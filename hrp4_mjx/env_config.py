@@ -91,6 +91,14 @@ class EnvConfig:
     fixed_slope_x: float | None = None  # rad about x; with fixed_slope_y replaces the sampled slope
     fixed_slope_y: float | None = None
 
+    # --- energy-based residual observer (report sec. 5.1; residual.py) ---------------
+    # Always run inside the tick loop (a few flops per tick) so r(t) is logged; with
+    # residual_gate the agent's displacement is applied only while it flags a disturbance.
+    residual_gate: bool = False
+    residual_gain: float = 100.0  # G, 1/s
+    residual_threshold: float = 0.02  # on |r|, m^2/s (calibrated on nominal walks: see README)
+    residual_window: int = 5  # ticks above threshold before a flag
+
     def __post_init__(self):
         _validate(self)
 
@@ -100,7 +108,7 @@ def _validate(cfg: EnvConfig) -> None:
         raise ValueError(f"EnvConfig.{name} = {getattr(cfg, name)!r}: {why}")
 
     for name in ("ticks_per_step", "max_agent_steps", "frame_stack", "checkpoint_every",
-                 "push_ticks", "level_up_experience", "max_level"):
+                 "push_ticks", "level_up_experience", "max_level", "residual_window"):
         v = getattr(cfg, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             fail(name, "must be an int >= 1")
@@ -112,7 +120,7 @@ def _validate(cfg: EnvConfig) -> None:
         fail("xi_min", f"must be <= xi_max = {cfg.xi_max}")
     for name in ("action_bound", "saturation_xy", "saturation_yaw", "collision_box_x",
                  "collision_box_y", "sigma_vel_ref", "sigma_ang_mom", "sigma_footstep",
-                 "sigma_footstep_bonus"):
+                 "sigma_footstep_bonus", "residual_gain", "residual_threshold"):
         v = getattr(cfg, name)
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             fail(name, "must be a finite number > 0")

@@ -105,6 +105,9 @@ class TrainConfig:
         c = self.resolved()
         if c.num_envs % devices:
             raise ValueError(f"num_envs = {c.num_envs} must be divisible by the {devices} local devices")
+        if c.batch_size % devices:
+            raise ValueError(f"batch_size = {c.batch_size} must be divisible by the {devices} local devices "
+                             f"(each device takes batch_size / devices samples of every minibatch)")
         if (c.batch_size * c.num_minibatches) % c.num_envs:
             raise ValueError(f"batch_size * num_minibatches = {c.batch_size} * {c.num_minibatches} must be "
                              f"divisible by num_envs = {c.num_envs}")
@@ -275,12 +278,12 @@ def save_checkpoint(root: str, step: int, params) -> str:
     return path
 
 
-def load_policy(run_dir: str, deterministic: bool = True):
-    """(policy_fn(obs, key) -> (action, extras), params) from a run's newest checkpoint.
+def load_networks(run_dir: str):
+    """(env_cfg, networks, params, step) from a run's newest checkpoint.
 
     brax 0.14.2's `checkpoint.load_policy` fails for stock configs, so the networks are
-    rebuilt from the run's config.json with the same factory, and the parameters are
-    restored with orbax through brax's `checkpoint.load`.
+    rebuilt from the run's config.json with the same factory, and the parameters
+    (normalizer, policy, value) are restored with orbax through brax's `checkpoint.load`.
     """
     found = latest_checkpoint(run_dir)
     if found is None:
@@ -296,7 +299,11 @@ def load_policy(run_dir: str, deterministic: bool = True):
     networks = network_factory(env_cfg)(env["observation_size"], env["action_size"],
                                         preprocess_observations_fn=preprocess)
     params = brax_checkpoint.load(found[0])
+    return env_cfg, networks, params, found[1]
+
+
+def load_policy(run_dir: str, deterministic: bool = True):
+    """(policy_fn(obs, key) -> (action, extras), params) from a run's newest checkpoint."""
+    _, networks, params, _ = load_networks(run_dir)
     make_policy = ppo_networks.make_inference_fn(networks)
     return make_policy(params, deterministic=deterministic), params
-
-

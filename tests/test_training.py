@@ -96,3 +96,6 @@ def test_bad_config_fails_before_compiling():
         training.TrainConfig(env_overrides=(("xi", 2.0),))
     with pytest.raises(ValueError, match="divisible"):
         training.TrainConfig(num_envs=6, batch_size=4, num_minibatches=1).check_batch(1)
+    # several devices: each takes batch_size / devices samples of every minibatch
+    with pytest.raises(ValueError, match="batch_size = 1 must be divisible by the 2"):
+        training.TrainConfig(num_envs=2, batch_size=1, num_minibatches=2).check_batch(2)

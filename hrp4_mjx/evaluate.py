@@ -1,0 +1,428 @@
+"""Scenario evaluation: many episodes of one scenario, agent or nominal IS-MPC, at once.
+
+Every environment of the batch runs exactly ONE episode from its own reset (its own
+randomness: pushes, offsets) until that episode ends; then it is frozen (the env's
+`advance`, which does not reset, plus a `where`), so the batch's final state holds every
+episode's end. Nothing is averaged over a moving population of episodes, so the success
+rate is over exactly `episodes` episodes.
+
+Success = the episode ended without a termination (IS-MPC failure, ID failure, feet
+collision, fall, non-finite state). Every scenario's plan is shorter than the env's
+`max_agent_steps`, so that is "the plan was completed" (step index >= n - 3); an episode
+cut by `max_agent_steps` is counted apart as `timeouts` (sweeps may shorten episodes).
+
+Per episode: success, termination reason, agent steps, pushes received, interventions
+(agent steps whose displacement was applied: gate open, non-zero action), mean CoM-velocity
+tracking error |v_xy - v_ref,xy|, footstep deviation of the executed plan from the
+nominal one (mean and max over the plan's footsteps). The residual observer runs in every
+env: detection delay (ticks from a push's onset to the first flag, missed if no flag
+within `DETECTION_HORIZON_TICKS`) and the flag rate on quiet ticks (no push active or
+within the horizon after one): a false-alarm rate on flat ground, a detection rate on a
+slope. The first `record` episodes keep a per-tick trace for plots and videos.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hrp4_mjx.env import REASONS, HRP4Env
+from hrp4_mjx.env_config import EnvConfig, make_env_config
+from hrp4_mjx.scenarios import SCENARIOS
+
+DETECTION_HORIZON_TICKS = 100  # 1 s: a push not flagged by then counts as missed
+# fields of an agent's EnvConfig that define what it observes and how its action acts;
+# a scenario overrides only the disturbances, the plan, and the curriculum
+AGENT_FIELDS = ("ticks_per_step", "action_bound", "xi", "learn_xi", "xi_min", "xi_max", "gate",
+                "saturation_xy", "saturation_yaw", "angular_momentum_obs", "frame_stack",
+                "collision_box_x", "collision_box_y")
+SLOPE_DIRECTIONS = ("+X", "-X", "+Y", "-Y")
+
+
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    """What acts in an evaluation. `act(obs (B, n), key) -> action (B, m)`; `gate_prob(obs)
+    -> (B,)` p(act) of a hybrid policy (None otherwise); `env_cfg` the config it was trained
+    with (action layout, observation)."""
+
+    name: str
+    env_cfg: EnvConfig
+    act: Callable
+    gate_prob: Callable | None = None
+    nominal: bool = False
+
+
+def nominal_agent(approach: str = "approach3") -> Agent:
+    """The plain IS-MPC: a zero action (no displacement; with a gate, the gate is closed)."""
+    env_cfg = make_env_config(approach)
+    size = HRP4Env.sizes_only(env_cfg)["action_size"]
+
+    def act(obs, key):
+        del key
+        action = jnp.zeros(obs.shape[:-1] + (size,))
+        return action.at[..., -1].set(-1.0) if env_cfg.gate else action
+    return Agent(name="nominal", env_cfg=env_cfg, act=act, nominal=True)
+
+
+def load_agent(run_dir: str, deterministic: bool = True) -> Agent:
+    """A trained agent from a run folder (newest checkpoint)."""
+    import os
+
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from hrp4_mjx import training
+
+    env_cfg, networks, params, step = training.load_networks(run_dir)
+    policy = ppo_networks.make_inference_fn(networks)(params, deterministic=deterministic)
+
+    def act(obs, key):
+        return policy(obs, key)[0]
+    gate_prob = None
+    if env_cfg.gate:
+        dist = networks.parametric_action_distribution
+
+        def gate_prob(obs):
+            logits = networks.policy_network.apply(params[0], params[1], obs)
+            return dist.gate_prob(logits)
+    name = f"{os.path.basename(os.path.normpath(run_dir))}@{step}"
+    return Agent(name=name, env_cfg=env_cfg, act=act, gate_prob=gate_prob)
+
+
+def scenario_env_config(agent: Agent, scenario: str, **overrides) -> EnvConfig:
+    """The agent's own env config (action layout, observation) under a scenario."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; choose one of {sorted(SCENARIOS)}")
+    mine = {k: getattr(agent.env_cfg, k) for k in AGENT_FIELDS}
+    if agent.env_cfg.angular_momentum_obs:
+        mine["use_ang_mom_reward"] = agent.env_cfg.use_ang_mom_reward
+    return make_env_config(None, **{**mine, **SCENARIOS[scenario], **overrides})
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial proportion (sound at 0% and 100%)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclasses.dataclass(frozen=True)
+class ForcedPush:
+    """Per-episode pushes fixed in advance (sweeps): at agent step `step` (-1: none), force
+    (3,) N on body index `body` (an index into HRP4Env._push_bodies: 0 torso, 1 base) at its
+    CoM, for the env's push_ticks."""
+
+    step: np.ndarray  # (E,) int
+    force: np.ndarray  # (E, 3)
+    body: int = 0
+
+
+def _detect_update(det, trace, horizon):
+    """Residual-observer bookkeeping over the K ticks of one agent step (one env)."""
+    def tick(d, x):
+        active, flag = x
+        onset = active & ~d["prev_active"]
+        pending = d["pending"] | onset
+        wait = jnp.where(onset, 0, d["wait"])
+        hit = pending & flag
+        d2 = dict(d)
+        d2["pushes"] = d["pushes"] + onset.astype(jnp.int32)
+        d2["delay_sum"] = d["delay_sum"] + jnp.where(hit, wait, 0)
+        d2["detected"] = d["detected"] + hit.astype(jnp.int32)
+        wait = wait + 1
+        missed = pending & ~hit & (wait > horizon)
+        d2["missed"] = d["missed"] + missed.astype(jnp.int32)
+        d2["pending"] = pending & ~hit & ~missed
+        d2["wait"] = wait
+        since = jnp.where(active, 0, d["since_push"] + 1)
+        quiet = ~active & (since > horizon)
+        d2["quiet_ticks"] = d["quiet_ticks"] + quiet.astype(jnp.int32)
+        d2["quiet_flags"] = d["quiet_flags"] + (quiet & flag).astype(jnp.int32)
+        d2["since_push"] = since
+        d2["prev_active"] = active
+        return d2, None
+    return jax.lax.scan(tick, det, (trace["push_active"], trace["residual_flag"]))[0]
+
+
+def _init_detect():
+    z = jnp.zeros((), jnp.int32)
+    return dict(prev_active=jnp.zeros((), bool), pending=jnp.zeros((), bool), wait=z, delay_sum=z,
+                detected=z, missed=z, pushes=z, since_push=jnp.asarray(10**6, jnp.int32), quiet_ticks=z,
+                quiet_flags=z)
+
+
+def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0, record: int = 1,
+                 slopes: np.ndarray | None = None, forced_push: ForcedPush | None = None,
+                 chunk: int = 20, log=None) -> dict:
+    """`episodes` episodes in one batch; returns per-episode arrays and traces of the first
+    `record` episodes. slopes (E, 2): per-episode (about x, about y) rad, replacing the
+    scenario's. See the module docstring for what is measured."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if slopes is not None and np.shape(slopes) != (episodes, 2):
+        raise ValueError(f"slopes must have shape ({episodes}, 2), got {np.shape(slopes)}")
+    record = max(0, min(record, episodes))
+    env = HRP4Env(env_cfg)
+    reset = jax.jit(jax.vmap(env.reset))
+    state = reset(jax.random.split(jax.random.PRNGKey(seed), episodes))
+    if slopes is not None:
+        state.info["slope"] = jnp.asarray(slopes, jnp.float32)
+    push_step = jnp.full((episodes,), -1, jnp.int32)
+    push_force = jnp.zeros((episodes, 3))
+    push_body = jnp.asarray(env._push_bodies)[0]
+    if forced_push is not None:
+        push_step = jnp.asarray(forced_push.step, jnp.int32)
+        push_force = jnp.asarray(forced_push.force, jnp.float32)
+        push_body = jnp.asarray(env._push_bodies)[forced_push.body]
+
+    advance = jax.vmap(env.advance)
+    z = jnp.zeros((episodes,))
+    acc = dict(steps=z, interventions=z, com_vel_error_sum=z, success=z, timeout=z,
+               **{f"reason/{r}": z for r in REASONS})
+    det = jax.vmap(lambda _: _init_detect())(z)
+    finished = jnp.zeros((episodes,), bool)
+    gate_prob = agent.gate_prob
+
+    def one_step(carry, _):
+        state, finished, acc, det, key, i = carry
+        key, k_act = jax.random.split(key)
+        info = dict(state.info)
+        forced = push_step == i
+        info["push_ticks_left"] = jnp.where(forced, env_cfg.push_ticks, info["push_ticks_left"])
+        info["push_body"] = jnp.where(forced, push_body, info["push_body"])
+        info["push_force"] = jnp.where(forced[:, None], push_force, info["push_force"])
+        info["push_offset"] = jnp.where(forced[:, None], 0.0, info["push_offset"])
+        state = state.replace(info=info)
+        action = agent.act(state.obs, k_act)
+        p_act = gate_prob(state.obs) if gate_prob is not None else jnp.zeros((episodes,))
+        new, aux = advance(state, action)
+        live = ~finished
+        ended = live & (new.done > 0)
+        terminated = functools.reduce(jnp.logical_or, [new.metrics[f"termination/{r}"] > 0 for r in REASONS])
+        m = new.metrics
+        acc = dict(acc)
+        acc["steps"] = acc["steps"] + live
+        acc["interventions"] = acc["interventions"] + live * m["intervened"]
+        acc["com_vel_error_sum"] = acc["com_vel_error_sum"] + live * m["com_vel_error"]
+        acc["success"] = acc["success"] + (ended & ~terminated)
+        acc["timeout"] = acc["timeout"] + (ended & ~terminated & (m["plan_completed"] <= 0))
+        for r in REASONS:
+            acc[f"reason/{r}"] = acc[f"reason/{r}"] + (ended & (m[f"termination/{r}"] > 0))
+        det_new = jax.vmap(lambda d, t: _detect_update(d, t, DETECTION_HORIZON_TICKS))(det, aux["trace"])
+        det = jax.tree_util.tree_map(lambda a, b: jnp.where(_bcast(live, a), a, b), det_new, det)
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(_bcast(live, a), a, b), new, state)
+        rec = {k: v[:record] for k, v in aux["trace"].items()}
+        rec["p_act"] = p_act[:record]
+        rec["live"] = live[:record]
+        rec["com_vel_error"] = m["com_vel_error"][:record]
+        return (state, finished | ended, acc, det, key, i + 1), rec
+
+    @jax.jit
+    def run_chunk(carry):
+        return jax.lax.scan(one_step, carry, None, length=chunk)
+
+    carry = (state, finished, acc, det, jax.random.PRNGKey(seed + 1), jnp.zeros((), jnp.int32))
+    traces, t0 = [], time.time()
+    while True:
+        carry, rec = run_chunk(carry)
+        traces.append(jax.device_get(rec))
+        done_count = int(jnp.sum(carry[1]))
+        steps = int(carry[5])
+        if log:
+            log(f"[eval] agent step {steps}: {done_count}/{episodes} episodes ended "
+                f"({time.time() - t0:.0f} s)")
+        if done_count == episodes or steps >= env_cfg.max_agent_steps + chunk:
+            break
+    state, finished, acc, det = carry[:4]
+    plan = state.pipeline_state.controller.plan
+    nominal = state.info["nominal_plan"]
+    dev = jnp.linalg.norm(plan.pose[..., :2] - nominal.pose[..., :2], axis=-1)  # (E, S)
+    real = jnp.arange(dev.shape[1])[None, :] < plan.num_steps[:, None]
+    out = {k: np.asarray(v) for k, v in acc.items()}
+    out["finished"] = np.asarray(finished)
+    out["footstep_dev_max"] = np.asarray(jnp.max(jnp.where(real, dev, 0.0), axis=1))
+    out["footstep_dev_mean"] = np.asarray(jnp.sum(jnp.where(real, dev, 0.0), axis=1)
+                                          / jnp.maximum(plan.num_steps, 1))
+    out["detect"] = {k: np.asarray(v) for k, v in det.items()}
+    out["trace"] = {k: np.concatenate([t[k] for t in traces], axis=0).swapaxes(0, 1)
+                    for k in traces[0]}  # (record, steps, ...)
+    out["plan_pose"] = np.asarray(plan.pose[:record])
+    out["plan_support_left"] = np.asarray(plan.support_left[:record])
+    out["nominal_pose"] = np.asarray(nominal.pose[:record])
+    out["num_steps"] = np.asarray(plan.num_steps[:record])
+    out["slope"] = np.asarray(state.info["slope"])
+    out["wall_s"] = time.time() - t0
+    out["env"] = env
+    return out
+
+
+def _bcast(mask, x):
+    return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+
+
+def summarize(res: dict) -> dict:
+    """metrics.json of one evaluation (all episodes of the batch)."""
+    n = len(res["success"])
+    succ = int(np.sum(res["success"] > 0))
+    lo, hi = wilson_interval(succ, n)
+    det = res["detect"]
+    pushes_detected = int(det["detected"].sum())
+    pushes_missed = int(det["missed"].sum())
+    quiet = int(det["quiet_ticks"].sum())
+    steps = np.maximum(res["steps"], 1)
+    return {
+        "episodes": n,
+        "successes": succ,
+        "success_rate": succ / n,
+        "success_rate_ci95": [lo, hi],
+        "timeouts": int(np.sum(res["timeout"] > 0)),
+        "unfinished": int(np.sum(~res["finished"])),
+        "falls_by_reason": {r: int(np.sum(res[f"reason/{r}"] > 0)) for r in REASONS},
+        "footstep_deviation_m": {"mean": float(np.mean(res["footstep_dev_mean"])),
+                                 "max": float(np.max(res["footstep_dev_max"]))},
+        "com_velocity_error_mps": {"mean": float(np.mean(res["com_vel_error_sum"] / steps))},
+        "interventions_per_episode": float(np.mean(res["interventions"])),
+        "intervention_fraction": float(np.sum(res["interventions"]) / np.sum(steps)),
+        "pushes_per_episode": float(np.mean(det["pushes"])),
+        "agent_steps_per_episode": float(np.mean(res["steps"])),
+        "residual_observer": {
+            "pushes_detected": pushes_detected, "pushes_missed": pushes_missed,
+            "mean_detection_delay_ticks": (float(det["delay_sum"].sum()) / pushes_detected
+                                           if pushes_detected else None),
+            "flag_rate_quiet_ticks": float(det["quiet_flags"].sum()) / quiet if quiet else None,
+            "quiet_ticks": quiet, "horizon_ticks": DETECTION_HORIZON_TICKS},
+        "wall_s": res["wall_s"],
+        "device": str(jax.devices()[0].device_kind),
+    }
+
+
+def run_scenario(agent: Agent, scenario: str, episodes: int, seed: int = 0, record: int = 1,
+                 residual_gate: bool = False, chunk: int = 20, log=None, **overrides) -> tuple[dict, dict]:
+    """(metrics, raw results) of `episodes` episodes of a named scenario."""
+    cfg = scenario_env_config(agent, scenario, residual_gate=residual_gate, **overrides)
+    res = run_episodes(cfg, agent, episodes, seed=seed, record=record, chunk=chunk, log=log)
+    metrics = summarize(res)
+    metrics.update({"scenario": scenario, "agent": agent.name, "residual_gate": residual_gate,
+                    "residual_threshold": cfg.residual_threshold, "seed": seed})
+    return metrics, res
+
+
+# ---- sweeps ---------------------------------------------------------------------------
+
+def slope_for_direction(direction: str, angle_rad: float) -> tuple[float, float]:
+    """(tilt about x, tilt about y) of a floor RISING along `direction` (+X: uphill when
+    walking forward). disturbances.tilted_gravity: tilt_y > 0 pulls towards -x (so +X is
+    uphill), tilt_x > 0 pulls towards +y (so -Y is uphill)."""
+    table = {"+X": (0.0, angle_rad), "-X": (0.0, -angle_rad), "+Y": (-angle_rad, 0.0),
+             "-Y": (angle_rad, 0.0)}
+    if direction not in table:
+        raise ValueError(f"unknown slope direction {direction!r}; choose from {list(table)}")
+    return table[direction]
+
+
+def _limits(values, ok_all, ok_any):
+    """Largest grid value up to which every point passes (all / any episode succeeds)."""
+    out = {}
+    for name, ok in (("all", ok_all), ("any", ok_any)):
+        best = 0.0
+        for v, good in sorted(zip(values, ok, strict=True)):
+            if not good:
+                break
+            best = v
+        out[name] = best
+    return out
+
+
+def sweep_slope(agent: Agent, angles_deg, episodes_per_point: int, plan: str = "straight",
+                directions=SLOPE_DIRECTIONS, seed: int = 0, log=None, **overrides) -> dict:
+    """Maximum supported slope per direction (report Figs. 22-23), no pushes: every grid
+    point (direction x angle) x episodes runs in ONE batch."""
+    angles = [float(a) for a in angles_deg]
+    if not angles or min(angles) < 0:
+        raise ValueError(f"angles must be a non-empty list of degrees >= 0, got {angles_deg!r}")
+    points = [(d, a) for d in directions for a in angles]
+    slopes = np.array([slope_for_direction(d, math.radians(a)) for d, a in points for _ in
+                       range(episodes_per_point)], np.float32)
+    cfg = make_env_config(None, **{**{k: getattr(agent.env_cfg, k) for k in AGENT_FIELDS},
+                                   "eval_plan": plan, "disturbances": True, "push_probability": 0.0,
+                                   "curriculum": False, "fixed_slope_x": 0.0, "fixed_slope_y": 0.0,
+                                   **overrides})
+    res = run_episodes(cfg, agent, len(slopes), seed=seed, record=0, slopes=slopes, log=log)
+    ok = (res["success"] > 0).reshape(len(points), episodes_per_point)
+    table, limits = [], {}
+    for d in directions:
+        rows = [(a, ok[points.index((d, a))]) for a in angles]
+        for a, o in rows:
+            table.append({"direction": d, "angle_deg": a, "successes": int(o.sum()),
+                          "episodes": episodes_per_point})
+        limits[d] = _limits([a for a, _ in rows], [o.all() for _, o in rows], [o.any() for _, o in rows])
+    return {"kind": "slope", "agent": agent.name, "plan": plan, "unit": "deg", "table": table,
+            "limits": limits, "episodes_per_point": episodes_per_point, "wall_s": res["wall_s"],
+            "device": str(jax.devices()[0].device_kind)}
+
+
+def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int = 8,
+               plan: str = "straight", push_step: int = 40, body: str = "torso", seed: int = 0,
+               log=None, **overrides) -> dict:
+    """Maximum push per horizontal direction (report Fig. 24): one push of each magnitude
+    on `body` (at its CoM, horizontal, for push_ticks) on a flat floor, no other
+    disturbance; every point x episode in one batch. The walk itself is deterministic, so
+    the episodes of a point differ by WHEN they are pushed: episode e at agent step
+    push_step + e % 5, a spread over the phases of half a step."""
+    forces = [float(f) for f in forces_n]
+    if not forces or min(forces) < 0:
+        raise ValueError(f"forces must be a non-empty list of N >= 0, got {forces_n!r}")
+    if directions < 1:
+        raise ValueError(f"directions must be >= 1, got {directions}")
+    bodies = {"torso": 0, "base": 1}
+    if body not in bodies:
+        raise ValueError(f"push body {body!r}: choose one of {sorted(bodies)}")
+    angles = [2 * math.pi * k / directions for k in range(directions)]
+    points = [(k, f) for k in range(directions) for f in forces]
+    force = np.array([[f * math.cos(angles[k]), f * math.sin(angles[k]), 0.0]
+                      for k, f in points for _ in range(episodes_per_point)], np.float32)
+    step = np.array([push_step + e % 5 for _ in points for e in range(episodes_per_point)], np.int32)
+    cfg = make_env_config(None, **{**{k: getattr(agent.env_cfg, k) for k in AGENT_FIELDS},
+                                   "eval_plan": plan, "disturbances": True, "push_probability": 0.0,
+                                   "curriculum": False, "fixed_slope_x": 0.0, "fixed_slope_y": 0.0,
+                                   **overrides})
+    res = run_episodes(cfg, agent, len(force), seed=seed, record=0,
+                       forced_push=ForcedPush(step=step, force=force, body=bodies[body]), log=log)
+    ok = (res["success"] > 0).reshape(len(points), episodes_per_point)
+    table, limits = [], {}
+    for k in range(directions):
+        rows = [(f, ok[points.index((k, f))]) for f in forces]
+        deg = round(math.degrees(angles[k]), 3)
+        for f, o in rows:
+            table.append({"direction_deg": deg, "force_n": f, "successes": int(o.sum()),
+                          "episodes": episodes_per_point})
+        limits[str(deg)] = _limits([f for f, _ in rows], [o.all() for _, o in rows],
+                                   [o.any() for _, o in rows])
+    return {"kind": "push", "agent": agent.name, "plan": plan, "body": body, "push_step": push_step,
+            "unit": "N", "table": table, "limits": limits, "episodes_per_point": episodes_per_point,
+            "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
+
+
+def plan_agent_steps(plan_name: str, ticks_per_step: int = 10) -> int:
+    """Agent steps until a named plan is complete (step index >= n - 3)."""
+    from hrp4_mjx import controller as ctl
+    from hrp4_mjx.robot import load_robot
+
+    ctrl = ctl.make_controller(load_robot())
+    plan = ctl.build_plan(ctrl, plan_name)
+    n = int(plan.num_steps)
+    return int(math.ceil(int(plan.start_tick[max(n - 3, 0)]) / ticks_per_step))
+
+
+__all__ = ["Agent", "nominal_agent", "load_agent", "run_episodes", "run_scenario", "summarize",
+           "sweep_slope", "sweep_push", "wilson_interval", "slope_for_direction"]
