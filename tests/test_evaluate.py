@@ -1,0 +1,128 @@
+"""Scenario evaluation and sweeps (hrp4_mjx/evaluate.py) on tiny batches, CPU."""
+
+import math
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eval import plots
+from hrp4_mjx import evaluate
+from hrp4_mjx.env_config import make_env_config
+
+STEPS = 24  # agent steps per episode (2.4 s): short episodes end by max_agent_steps
+
+
+def test_wilson_interval_hand_values():
+    # textbook values of the 95% Wilson score interval
+    lo, hi = evaluate.wilson_interval(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
+    lo, hi = evaluate.wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    lo, hi = evaluate.wilson_interval(256, 256)
+    assert hi == 1.0 and lo == pytest.approx(0.98522, abs=1e-4)
+
+
+def test_limits_stop_at_the_first_failure():
+    values = [0.0, 1.0, 2.0, 3.0]
+    out = evaluate._limits(values, [True, True, False, True], [True, True, True, False])
+    assert out == {"all": 1.0, "any": 2.0}
+
+
+def test_slope_directions_follow_tilted_gravity():
+    from hrp4_mjx.disturbances import tilted_gravity
+
+    for direction, downhill in (("+X", (-1, 0)), ("-X", (1, 0)), ("+Y", (0, -1)), ("-Y", (0, 1))):
+        tx, ty = evaluate.slope_for_direction(direction, 0.1)
+        g = np.asarray(tilted_gravity(9.81, tx, ty))
+        # gravity's tangential pull points downhill, i.e. opposite to the rising direction
+        assert np.sign(g[:2]).tolist() == [float(v) for v in downhill]
+    with pytest.raises(ValueError, match="up"):
+        evaluate.slope_for_direction("up", 0.1)
+
+
+def _forward_agent(value=0.25):
+    """A constant action: every footstep from the next on displaced forward."""
+    base = evaluate.nominal_agent()
+
+    def act(obs, key):
+        return jnp.zeros(obs.shape[:-1] + (3,)).at[..., 0].set(value)
+    return evaluate.Agent(name="forward", env_cfg=base.env_cfg, act=act)
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    """3 episodes on the straight plan, flat, no random pushes: ep 1 is pushed with 400 N
+    on the torso at agent step 8; all three displace their footsteps forward."""
+    cfg = make_env_config("approach3", eval_plan="straight", disturbances=True, push_probability=0.0,
+                          curriculum=False, fixed_slope_x=0.0, fixed_slope_y=0.0, max_agent_steps=STEPS)
+    push = evaluate.ForcedPush(step=np.array([-1, 8, -1]),
+                               force=np.array([[0.0, 0, 0], [0.0, 400.0, 0], [0.0, 0, 0]]), body=0)
+    res = evaluate.run_episodes(cfg, _forward_agent(), 3, seed=0, record=2, forced_push=push, chunk=12)
+    return res, evaluate.summarize(res)
+
+
+def test_episodes_end_once_and_are_counted(episodes):
+    res, m = episodes
+    assert res["finished"].all() and m["episodes"] == 3 and m["unfinished"] == 0
+    # eps 0 and 2 survive to max_agent_steps (success, counted as timeouts); ep 1 falls
+    assert res["success"].tolist() == [1.0, 0.0, 1.0]
+    assert res["steps"][0] == STEPS and res["steps"][2] == STEPS and res["steps"][1] < STEPS
+    assert m["successes"] == 2 and m["timeouts"] == 2
+    assert sum(m["falls_by_reason"].values()) >= 1
+    lo, hi = m["success_rate_ci95"]
+    assert lo < 2 / 3 < hi
+
+
+def test_interventions_and_footstep_deviation(episodes):
+    res, m = episodes
+    # a constant non-zero action acts on every agent step of every episode
+    assert np.array_equal(res["interventions"], res["steps"])
+    assert m["intervention_fraction"] == pytest.approx(1.0)
+    # forward displacement of 0.25 * 0.02 m per step, cumulative on the next footsteps
+    assert res["footstep_dev_max"][0] > 0.005
+    assert m["footstep_deviation_m"]["max"] <= 0.2 * math.sqrt(2) + 1e-6  # saturation
+
+
+def test_residual_observer_flags_the_push_and_stays_quiet_otherwise(episodes):
+    res, m = episodes
+    det = res["detect"]
+    assert det["pushes"].tolist() == [0, 1, 0]
+    window = make_env_config().residual_window
+    # ep 1: the 400 N push is flagged, no earlier than the window allows
+    assert det["detected"][1] == 1
+    assert window - 1 <= det["delay_sum"][1] <= 30
+    # no flag on the undisturbed episodes' ticks
+    assert det["quiet_flags"][0] == 0 and det["quiet_flags"][2] == 0 and det["quiet_ticks"][0] > 0
+    assert m["residual_observer"]["pushes_detected"] == 1
+
+
+def test_traces_and_plots(episodes, tmp_path):
+    res, _ = episodes
+    tr = res["trace"]
+    assert tr["com_pos"].shape[:3] == (2, tr["live"].shape[1], 10)
+    assert tr["live"][0].sum() == STEPS
+    assert tr["push_active"][1].any() and not tr["push_active"][0].any()
+    f_path, t_path = tmp_path / "footsteps.png", tmp_path / "ts.png"
+    plots.plot_scenario_footsteps(f_path, res, 1, title="test")
+    plots.plot_time_series(t_path, res, 1, threshold=0.02)
+    for p in (f_path, t_path):
+        assert os.path.getsize(p) > 10_000
+
+
+def test_slope_sweep_on_a_tiny_grid_yields_a_polygon(tmp_path):
+    agent = evaluate.nominal_agent()
+    sw = evaluate.sweep_slope(agent, [0.0, 25.0], 1, plan="straight", directions=("+X", "-Y"),
+                              max_agent_steps=12)
+    assert {row["direction"] for row in sw["table"]} == {"+X", "-Y"}
+    by = {(r["direction"], r["angle_deg"]): r["successes"] for r in sw["table"]}
+    # flat ground is walked, a 25 degree slope is not (in either direction)
+    assert by[("+X", 0.0)] == 1 and by[("-Y", 0.0)] == 1
+    assert by[("+X", 25.0)] == 0 and by[("-Y", 25.0)] == 0
+    assert sw["limits"] == {"+X": {"all": 0.0, "any": 0.0}, "-Y": {"all": 0.0, "any": 0.0}}
+    path = tmp_path / "sweep.png"
+    plots.plot_sweep_polygon(path, [sw], title="tiny")
+    assert os.path.getsize(path) > 10_000
+    with pytest.raises(ValueError, match="angles"):
+        evaluate.sweep_slope(agent, [], 1)
