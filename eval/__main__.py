@@ -249,6 +249,79 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    """Every figure and the comparison table for nominal + the given runs, with an index."""
+    from eval import plots
+    from hrp4_mjx import evaluate
+
+    agents = [evaluate.nominal_agent()] + [_agent(r) for r in args.runs]
+    os.makedirs(args.out, exist_ok=True)
+    rows, sections = [], []
+    for scenario in args.scenarios:
+        for agent in agents:
+            tag = f"{scenario}_{agent.name.split('@')[0]}"
+            metrics, _ = scenario_outputs(agent, scenario, args.episodes, os.path.join(args.out, tag),
+                                          seed=args.seed)
+            rows.append(metrics)
+            sections.append((tag, metrics))
+    sweeps = {}
+    if args.sweep_episodes > 0:
+        for kind in ("slope", "push"):
+            sweeps[kind] = []
+            for agent in agents:
+                if kind == "slope":
+                    sw = evaluate.sweep_slope(agent, args.angles, args.sweep_episodes, seed=args.seed,
+                                              log=_log)
+                else:
+                    sw = evaluate.sweep_push(agent, args.forces, args.sweep_episodes, seed=args.seed,
+                                             log=_log)
+                sweeps[kind].append(sw)
+            _write_json(os.path.join(args.out, f"sweep_{kind}.json"), sweeps[kind])
+            plots.plot_sweep_polygon(os.path.join(args.out, f"sweep_{kind}.png"), sweeps[kind],
+                                     title=f"maximum {kind}, {args.sweep_episodes} episodes per point")
+    _write_json(os.path.join(args.out, "table.json"), rows)
+    lines = ["| scenario | agent | episodes | success | 95% CI | falls (main reason) "
+             "| footstep dev. mean / max (m) | CoM vel. err. (m/s) | interventions / episode |",
+             "|---|---|---:|---:|---|---|---|---:|---:|"]
+    for m in rows:
+        falls = {k: v for k, v in m["falls_by_reason"].items() if v}
+        main = max(falls, key=falls.get) if falls else "-"
+        lo, hi = m["success_rate_ci95"]
+        lines.append(f"| {m['scenario']} | {m['agent']} | {m['episodes']} | {100 * m['success_rate']:.1f}% "
+                     f"| {100 * lo:.1f}-{100 * hi:.1f}% | {sum(falls.values())} ({main}) "
+                     f"| {m['footstep_deviation_m']['mean']:.3f} / {m['footstep_deviation_m']['max']:.3f} "
+                     f"| {m['com_velocity_error_mps']['mean']:.3f} | {m['interventions_per_episode']:.1f} |")
+    table = "\n".join(lines)
+    with open(os.path.join(args.out, "table.md"), "w") as f:
+        f.write(table + "\n")
+    html = ["<html><head><meta charset='utf-8'><title>hrp4_mjx report</title></head><body>",
+            f"<h1>hrp4_mjx evaluation report</h1><p>device: {rows[0]['device'] if rows else '-'}; "
+            f"{args.episodes} episodes per scenario</p><pre>{table}</pre>"]
+    for kind in sweeps:
+        html.append(f"<h2>sweep: {kind}</h2><img src='sweep_{kind}.png'>")
+    for tag, m in sections:
+        html.append(f"<h2>{tag}: {100 * m['success_rate']:.1f}% success</h2>"
+                    f"<img src='{tag}/footsteps.png' width='48%'>"
+                    f"<img src='{tag}/time_series.png' width='48%'>"
+                    f"<p><a href='{tag}/metrics.json'>metrics.json</a></p>")
+    html.append("</body></html>")
+    with open(os.path.join(args.out, "index.html"), "w") as f:
+        f.write("\n".join(html))
+    print(table)
+    return 0
+
+
+def _name_list(text: str):
+    from hrp4_mjx.scenarios import SCENARIOS
+
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [n for n in names if n not in SCENARIOS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown scenario(s) {bad or text!r}; choose from {sorted(SCENARIOS)}")
+    return names
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eval", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -318,6 +391,18 @@ def main(argv=None) -> int:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--out", required=True, help="video path (.mp4)")
     p.set_defaults(fn=cmd_render)
+
+    p = sub.add_parser("report", help="every scenario table, sweep and figure, with an index page")
+    p.add_argument("--runs", nargs="*", default=[], help="run folders of trained agents (nominal always)")
+    p.add_argument("--scenarios", type=_name_list,
+                   default=_name_list("sim1,sim2,sim3,sim4,sim5_pushes,sim5_slope"))
+    p.add_argument("--episodes", type=int, default=256)
+    p.add_argument("--sweep-episodes", type=int, default=16, help="per sweep point (0: no sweeps)")
+    p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:1"))
+    p.add_argument("--forces", type=_float_grid, default=_float_grid("0:300:25"))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.set_defaults(fn=cmd_report)
 
     args = parser.parse_args(argv)
     if getattr(args, "episodes", 1) < 1:

@@ -59,3 +59,22 @@ def test_push_only_on_its_body_while_active():
     assert np.count_nonzero(on) == 2 and np.count_nonzero(off) == 0
     with pytest.raises(ValueError, match="nobody"):
         disturbances.body_id(robot, "nobody")
+
+
+def test_eval_commands_reject_bad_input_before_compiling(tmp_path):
+    out = _run("scenario", "--scenario", "sim9", "--out", str(tmp_path))
+    assert out.returncode == 2 and "sim9" in out.stderr
+    out = _run("scenario", "--scenario", "sim1", "--episodes", "0", "--out", str(tmp_path))
+    assert out.returncode == 2 and "episodes" in out.stderr
+    out = _run("scenario", "--scenario", "sim1", "--checkpoint", str(tmp_path / "nope"),
+               "--out", str(tmp_path))
+    assert out.returncode == 2 and "nope" in out.stderr
+    out = _run("sweep-slope", "--angles", "3:1:1", "--out", str(tmp_path))
+    assert out.returncode == 2 and "3:1:1" in out.stderr
+    out = _run("sweep-push", "--forces=-5,10", "--out", str(tmp_path))
+    assert out.returncode == 2 and "-5,10" in out.stderr
+    out = _run("report", "--scenarios", "sim1,sim7", "--out", str(tmp_path))
+    assert out.returncode == 2 and "sim7" in out.stderr
+    out = _run("render", "--scenario", "sim1", "--width", "321", "--out", str(tmp_path / "v.mp4"))
+    assert out.returncode == 2 and "321" in out.stderr
+    assert not any(tmp_path.iterdir())

@@ -31,10 +31,16 @@ def main(argv=None) -> int:
     parser.add_argument("--timesteps", type=int, help="agent steps in total")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    parser.add_argument("--distributed", action="store_true",
+                        help="call jax.distributed.initialize() first (multi-host; JAX_* env vars)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override an EnvConfig or TrainConfig value")
     args = parser.parse_args(argv)
 
+    if args.distributed:
+        import jax
+
+        jax.distributed.initialize()
     train_fields = {f.name for f in dataclasses.fields(training.TrainConfig)}
     env_fields = {f.name for f in dataclasses.fields(EnvConfig)}
     train_kw, env_kw = {}, {}
