@@ -53,7 +53,7 @@ def cmd_walk(args) -> int:
                             slope_y_deg=args.slope_y_deg, push_body=args.push_body,
                             push_force=args.push_force, push_tick=args.push_tick,
                             push_ticks=args.push_ticks, settle_ticks=args.settle_ticks)
-    ctrl = ctl.make_controller(load_robot())
+    ctrl = ctl.make_controller(load_robot(args.robot))
     ctl.build_plan(ctrl, opts.plan)  # validate before compiling anything
     os.makedirs(args.out, exist_ok=True)
 
@@ -71,7 +71,9 @@ def cmd_walk(args) -> int:
     name = args.plan if isinstance(args.plan, str) else "custom"
     plots.plot_footsteps(os.path.join(args.out, "footsteps.png"), plan, landed,
                          rec["com_pos"][0, :, :2],
-                         title=f"plan '{name}', robot 0: planned (filled) vs actual (outline)")
+                         title=f"{ctrl.robot.name}, plan '{name}', robot 0: planned (filled) "
+                               "vs actual (outline)",
+                         sole_size=ctrl.robot.sole_size)
     print(json.dumps({k: metrics[k] for k in ("plan", "num_envs", "device", "ticks", "ticks_per_s",
                                                "completed", "fell", "max_footstep_error_m",
                                                "max_com_height_error_m")}))
@@ -87,7 +89,7 @@ def cmd_bench(args) -> int:
             json.dump(result, f, indent=2)
 
     result = bench.run_bench(args.num_envs, args.ticks, log=lambda s: print(s, file=sys.stderr, flush=True),
-                             on_row=write)
+                             on_row=write, robot=args.robot)
     write(result)
     print(json.dumps(result, indent=2))
     return 0
@@ -156,7 +158,8 @@ def scenario_outputs(agent, scenario, episodes, out, seed=0, residual_gate=False
                                          residual_gate=residual_gate, log=_log)
     _write_json(os.path.join(out, "metrics.json"), metrics)
     title = f"{scenario}, {agent.name}, episode 0 ({'success' if res['success'][0] else 'failed'})"
-    plots.plot_scenario_footsteps(os.path.join(out, "footsteps.png"), res, 0, title=title)
+    plots.plot_scenario_footsteps(os.path.join(out, "footsteps.png"), res, 0, title=title,
+                                  sole_size=res["env"].ctrl.robot.sole_size)
     dt_step = res["env"].cfg.ticks_per_step * res["env"].ctrl.cfg.dt_s
     plots.plot_time_series(os.path.join(out, "time_series.png"), res, 0, dt_step=dt_step,
                            threshold=res["env"].cfg.residual_threshold, title=title)
@@ -242,7 +245,8 @@ def cmd_render(args) -> int:
                                  actual_footsteps=res["plan_pose"][0][:n],
                                  pushes=pushes_from_trace(tr, 0, env.cfg.ticks_per_step),
                                  com_path=np.asarray(com), frame_stride=args.stride,
-                                 width=args.width, height=args.height)
+                                 width=args.width, height=args.height,
+                                 foot_size=env.ctrl.robot.sole_size)
     info.update({"scenario": args.scenario, "agent": agent.name, "success": bool(res["success"][0]),
                  "ticks": int(qpos.shape[0])})
     print(json.dumps(info, indent=2, default=str))
@@ -329,6 +333,7 @@ def main(argv=None) -> int:
     p = sub.add_parser("walk", help="walk a plan with the nominal controller (no agent)")
     p.add_argument("--plan", type=_plan_arg, default="straight",
                    help="plan name or JSON list of [vx, vy, omega]")
+    p.add_argument("--robot", default="hrp4", help="hrp4 | talos")
     p.add_argument("--num-envs", type=int, default=4)
     p.add_argument("--out", required=True)
     p.add_argument("--slope-x-deg", type=float, default=0.0, help="floor tilt about x")
@@ -343,6 +348,7 @@ def main(argv=None) -> int:
     p = sub.add_parser("bench", help="control ticks/s vs batch size, with raw mjx.step")
     p.add_argument("--num-envs", type=_int_list, default=[1, 1024, 4096, 8192])
     p.add_argument("--ticks", type=int, default=200)
+    p.add_argument("--robot", default="hrp4", help="hrp4 | talos")
     p.add_argument("--out", required=True)
     p.set_defaults(fn=cmd_bench)
 

@@ -13,8 +13,9 @@ SOLE_LENGTH_M, SOLE_WIDTH_M = 0.25, 0.13
 LEFT_COLOUR, RIGHT_COLOUR, COM_COLOUR = "tab:red", "tab:blue", "tab:green"
 
 
-def _sole(ax, x, y, yaw, colour, filled):
-    rect = mpatches.Rectangle((-SOLE_LENGTH_M / 2, -SOLE_WIDTH_M / 2), SOLE_LENGTH_M, SOLE_WIDTH_M,
+def _sole(ax, x, y, yaw, colour, filled, size=(SOLE_LENGTH_M, SOLE_WIDTH_M)):
+    length, width = size
+    rect = mpatches.Rectangle((-length / 2, -width / 2), length, width,
                               facecolor=colour if filled else "none", edgecolor=colour,
                               alpha=0.35 if filled else 1.0, linewidth=1.2)
     transform = matplotlib.transforms.Affine2D().rotate(yaw).translate(x, y) + ax.transData
@@ -22,7 +23,7 @@ def _sole(ax, x, y, yaw, colour, filled):
     ax.add_patch(rect)
 
 
-def plot_footsteps(path, plan, sole_xy_yaw_landed, com_xy, title=""):
+def plot_footsteps(path, plan, sole_xy_yaw_landed, com_xy, title="", sole_size=(SOLE_LENGTH_M, SOLE_WIDTH_M)):
     """Planned footsteps filled, actual landings outlined (red left, blue right), CoM dotted.
 
     plan: Plan (NumPy-convertible); sole_xy_yaw_landed: list of (foot 0/1, x, y, yaw) of
@@ -32,9 +33,10 @@ def plot_footsteps(path, plan, sole_xy_yaw_landed, com_xy, title=""):
     pose, left = np.asarray(plan.pose), np.asarray(plan.support_left)
     fig, ax = plt.subplots(figsize=(9, 5))
     for j in range(n):
-        _sole(ax, pose[j, 0], pose[j, 1], pose[j, 2], LEFT_COLOUR if left[j] else RIGHT_COLOUR, True)
+        _sole(ax, pose[j, 0], pose[j, 1], pose[j, 2], LEFT_COLOUR if left[j] else RIGHT_COLOUR, True,
+              sole_size)
     for foot, x, y, yaw in sole_xy_yaw_landed:
-        _sole(ax, x, y, yaw, LEFT_COLOUR if foot == 0 else RIGHT_COLOUR, False)
+        _sole(ax, x, y, yaw, LEFT_COLOUR if foot == 0 else RIGHT_COLOUR, False, sole_size)
     ax.plot(com_xy[:, 0], com_xy[:, 1], ":", color=COM_COLOUR, linewidth=2, label="CoM")
     handles = [mpatches.Patch(color=LEFT_COLOUR, alpha=0.35, label="planned left"),
                mpatches.Patch(color=RIGHT_COLOUR, alpha=0.35, label="planned right"),
@@ -55,7 +57,8 @@ def plot_footsteps(path, plan, sole_xy_yaw_landed, com_xy, title=""):
 
 # ---- scenario evaluation plots (report section 4-5) ----------------------------------
 
-def plot_scenario_footsteps(path, res: dict, episode: int = 0, title: str = ""):
+def plot_scenario_footsteps(path, res: dict, episode: int = 0, title: str = "",
+                            sole_size=(SOLE_LENGTH_M, SOLE_WIDTH_M)):
     """Nominal footsteps dashed and filled, executed (displaced) footsteps outlined, CoM
     dotted, pushes as arrows at their application point scaled 1/100 (1 m per 100 N)."""
     tr = res["trace"]
@@ -66,9 +69,9 @@ def plot_scenario_footsteps(path, res: dict, episode: int = 0, title: str = ""):
     fig, ax = plt.subplots(figsize=(9, 5))
     for j in range(n):
         colour = LEFT_COLOUR if left[j] else RIGHT_COLOUR
-        _sole(ax, *nominal[j], colour, True)
+        _sole(ax, *nominal[j], colour, True, sole_size)
         ax.patches[-1].set_linestyle("--")
-        _sole(ax, *actual[j], colour, False)
+        _sole(ax, *actual[j], colour, False, sole_size)
     com = tr["com_pos"][episode][live].reshape(-1, 3)
     ax.plot(com[:, 0], com[:, 1], ":", color=COM_COLOUR, linewidth=2)
     active = tr["push_active"][episode][live].any(-1)

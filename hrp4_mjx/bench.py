@@ -39,8 +39,8 @@ def _batched(tree, batch: int):
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), tree)
 
 
-def run_bench(batch_sizes, ticks: int, log=print, on_row=None) -> dict:
-    robot = load_robot()
+def run_bench(batch_sizes, ticks: int, log=print, on_row=None, robot: str = "hrp4") -> dict:
+    robot = load_robot(robot)
     ctrl = ctl.make_controller(robot)
     plan = ctl.build_plan(ctrl, "straight")
     m = robot.mjx_model

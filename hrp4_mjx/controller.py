@@ -91,8 +91,17 @@ class Controller:
         return np.array([self.robot.init_left_sole[2], self.robot.init_right_sole[2]], np.float32)
 
 
+def default_controller_config(robot: Robot, **overrides) -> ControllerConfig:
+    """ControllerConfig for a robot: the LIP height h is its measured initial CoM height
+    (to 1 mm), plus the robot's own figures (RobotSpec.controller_overrides); HRP-4's are
+    the ControllerConfig defaults."""
+    values = {"h": round(float(robot.init_com[2]), 3), **dict(robot.spec.controller_overrides)}
+    values.update(overrides)
+    return dataclasses.replace(ControllerConfig(), **values)
+
+
 def make_controller(robot: Robot, cfg: ControllerConfig | None = None) -> Controller:
-    cfg = cfg or ControllerConfig()
+    cfg = cfg or default_controller_config(robot)
     com_h = float(robot.init_com[2])
     if abs(com_h - cfg.h) > 0.01:
         raise ValueError(f"ControllerConfig.h = {cfg.h} m but the model's initial CoM height is "

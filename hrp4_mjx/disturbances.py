@@ -41,6 +41,8 @@ def push_wrench(robot: Robot, body: int | jax.Array, force: jax.Array, active: j
 
 
 def body_id(robot: Robot, name: str) -> int:
+    """A body by name; "torso" and "base" name the robot's torso and base bodies."""
+    name = {"torso": robot.spec.torso_body, "base": robot.spec.base_body}.get(name, name)
     idx = mujoco.mj_name2id(robot.mj_model, mujoco.mjtObj.mjOBJ_BODY, name)
     if idx < 0:
         names = [robot.mj_model.body(i).name for i in range(1, robot.mj_model.nbody)]

@@ -34,12 +34,10 @@ from brax.envs.wrappers.training import VmapWrapper
 from hrp4_mjx import controller as ctl
 from hrp4_mjx import curriculum, displacement, disturbances, kinematics, residual, rewards, walk
 from hrp4_mjx import plan as plan_lib
-from hrp4_mjx import robot as robot_lib
 from hrp4_mjx.env_config import EnvConfig
 from hrp4_mjx.robot import load_robot
 
 OBS_SIZE = 27
-SOLE_LENGTH_M, SOLE_WIDTH_M = 0.25, 0.13
 REASONS = ("mpc_inaccurate", "mpc_max_iters", "id_infeasible", "feet_collision", "fall", "nonfinite")
 
 
@@ -67,7 +65,10 @@ class HRP4Env(Env):
     def __init__(self, cfg: EnvConfig | None = None, controller: ctl.Controller | None = None,
                  desired_angular_momentum: np.ndarray | None = None):
         self.cfg = cfg or EnvConfig()
-        self.ctrl = controller or ctl.make_controller(load_robot())
+        self.ctrl = controller or ctl.make_controller(load_robot(self.cfg.robot))
+        if self.ctrl.robot.name != self.cfg.robot:
+            raise ValueError(f"EnvConfig.robot = {self.cfg.robot!r} but the controller walks "
+                             f"{self.ctrl.robot.name!r}")
         robot, ccfg = self.ctrl.robot, self.ctrl.cfg
         # evaluation: one plan (which may be a validation plan); training: the pool
         self.pool = (self.cfg.eval_plan,) if self.cfg.eval_plan else curriculum.plan_pool(self.cfg)
@@ -83,7 +84,7 @@ class HRP4Env(Env):
             ccfg, gain=self.cfg.residual_gain, threshold=self.cfg.residual_threshold,
             window=self.cfg.residual_window)
         self._init_walker = ctl.init_walker(self.ctrl, ctl.build_plan(self.ctrl, self.cfg.default_plan))
-        self._push_bodies = np.array([disturbances.body_id(robot, "torso"), robot.base_body,
+        self._push_bodies = np.array([robot.torso_body, robot.base_body,
                                       int(robot.mj_model.site_bodyid[robot.left_sole_site]),
                                       int(robot.mj_model.site_bodyid[robot.right_sole_site])])
         if self.cfg.angular_momentum_obs or self.cfg.use_ang_mom_reward:
@@ -417,12 +418,12 @@ class HRP4Env(Env):
         info["push_offset"] = jnp.where(start, offset, info["push_offset"])
         return info
 
-    @staticmethod
-    def _feet_collide(sole_pos, sole_yaw):
+    def _feet_collide(self, sole_pos, sole_yaw):
         """The sole boxes overlap (right sole's centre inside the left sole's rectangle
         grown by the other sole, in the left sole's frame; exact for parallel feet)."""
+        sole_length, sole_width = self.ctrl.robot.sole_size
         rel = _yaw_rot2(sole_yaw[0]).T @ (sole_pos[1, :2] - sole_pos[0, :2])
-        return (jnp.abs(rel[0]) < SOLE_LENGTH_M) & (jnp.abs(rel[1]) < SOLE_WIDTH_M)
+        return (jnp.abs(rel[0]) < sole_length) & (jnp.abs(rel[1]) < sole_width)
 
 
 def nominal_angular_momentum(ctrl: ctl.Controller, pool, cache_dir: str | None = None) -> np.ndarray:
@@ -434,9 +435,7 @@ def nominal_angular_momentum(ctrl: ctl.Controller, pool, cache_dir: str | None =
     """
     cache_dir = cache_dir or os.environ.get("HRP4_MJX_CACHE", os.path.expanduser("~/.cache/hrp4_mjx"))
     digest = hashlib.sha256()
-    for path in (robot_lib.SCENE_XML, os.path.join(robot_lib.MJCF_DIR, "hrp4.xml")):
-        with open(path, "rb") as f:
-            digest.update(f.read())
+    digest.update(ctrl.robot.spec.digest().encode())
     digest.update(repr((ctrl.cfg, tuple(pool))).encode())
     cache = os.path.join(cache_dir, f"l_des_{digest.hexdigest()[:16]}.npy")
     if os.path.exists(cache):

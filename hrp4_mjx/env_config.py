@@ -16,6 +16,8 @@ VALIDATION_PLANS = ("validation", "diagonal", "sine")  # never drawn in training
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
+    robot: str = "hrp4"  # hrp4_mjx.robots.ROBOTS
+
     # --- agent step --------------------------------------------------------------
     ticks_per_step: int = 10  # K control ticks per agent step (the report's MPC-frequency)
     max_agent_steps: int = 1000  # truncation
@@ -30,6 +32,7 @@ class EnvConfig:
     saturation_xy: float = 0.2  # m, cumulative displacement per footstep
     saturation_yaw: float = math.pi / 3  # rad
     anti_collision: bool = False  # Sim 5: keep the next footstep out of a box around the support foot
+    # HRP-4 figures (its sole is 0.25 x 0.13 m): set them for another robot's feet
     collision_box_x: float = 0.25  # m, half-length of that box along the support foot's x
     collision_box_y: float = 0.17  # m, half-width along its y (feet 0.13 m wide, 0.2 m apart)
 
@@ -136,6 +139,10 @@ def _validate(cfg: EnvConfig) -> None:
     if not 0 <= cfg.start_level <= cfg.max_level:
         fail("start_level", f"must be in [0, max_level = {cfg.max_level}]")
     from hrp4_mjx.plan import NAMED_PLANS  # local: plan imports nothing from here
+    from hrp4_mjx.robots import ROBOTS
+
+    if cfg.robot not in ROBOTS:
+        fail("robot", f"unknown robot; choose one of {sorted(ROBOTS)}")
 
     if cfg.eval_plan and cfg.eval_plan not in NAMED_PLANS:
         fail("eval_plan", f"unknown plan; choose one of {sorted(NAMED_PLANS)}")

@@ -6,36 +6,14 @@ Everything here runs once at construction (NumPy / C MuJoCo); nothing is traced.
 from __future__ import annotations
 
 import dataclasses
-import os
 
 import mujoco
 import numpy as np
 from mujoco import mjx
 
-PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
-MJCF_DIR = os.path.join(os.path.dirname(PACKAGE_DIR), "mjcf")
-SCENE_XML = os.path.join(MJCF_DIR, "scene.xml")
-
-LEFT_SOLE_SITE = "l_sole"
-RIGHT_SOLE_SITE = "r_sole"
-TORSO_BODY = "torso"
-BASE_BODY = "base"
-
-# Redundant joints, regulated by the posture task (reference: necks, shoulders, elbows).
-POSTURE_JOINTS = (
-    "NECK_Y", "NECK_P",
-    "R_SHOULDER_P", "R_SHOULDER_R", "R_SHOULDER_Y", "R_ELBOW_P",
-    "L_SHOULDER_P", "L_SHOULDER_R", "L_SHOULDER_Y", "L_ELBOW_P",
-)
-
-# Initial posture of the reference controller, degrees (unlisted joints: 0).
-INITIAL_POSTURE_DEG = {
-    "R_HIP_R": -3.0, "R_HIP_P": -25.0, "R_KNEE_P": 50.0, "R_ANKLE_P": -25.0, "R_ANKLE_R": 3.0,
-    "L_HIP_R": 3.0, "L_HIP_P": -25.0, "L_KNEE_P": 50.0, "L_ANKLE_P": -25.0, "L_ANKLE_R": -3.0,
-    "R_SHOULDER_P": 4.0, "R_SHOULDER_R": -8.0, "R_ELBOW_P": -25.0,
-    "L_SHOULDER_P": 4.0, "L_SHOULDER_R": 8.0, "L_ELBOW_P": -25.0,
-}
-
+from hrp4_mjx.robots import HRP4_INITIAL_POSTURE_DEG as INITIAL_POSTURE_DEG  # noqa: F401 (API)
+from hrp4_mjx.robots import HRP4_SCENE_XML as SCENE_XML  # noqa: F401 (API)
+from hrp4_mjx.robots import MJCF_DIR, PACKAGE_DIR, RobotSpec, robot_spec  # noqa: F401 (API)
 
 INITIAL_PENETRATION_M = 1e-3
 
@@ -44,6 +22,7 @@ INITIAL_PENETRATION_M = 1e-3
 class Robot:
     """Static description of the robot. Index arrays are NumPy (static under jit)."""
 
+    spec: RobotSpec
     mj_model: mujoco.MjModel
     mjx_model: mjx.Model
     left_sole_site: int
@@ -51,7 +30,7 @@ class Robot:
     torso_body: int
     base_body: int
     sole_geoms: np.ndarray  # (2,) geom ids [left, right]
-    posture_dofs: np.ndarray  # (10,) dof indices of the redundant joints
+    posture_dofs: np.ndarray  # (P,) dof indices of the redundant joints
     torque_limit: np.ndarray  # (nu,) N*m, actuator k drives dof 6 + k
     total_mass: float  # kg
     init_qpos: np.ndarray  # (nq,) initial posture, soles on the floor, midpoint at origin
@@ -59,6 +38,15 @@ class Robot:
     init_left_sole: np.ndarray  # (3,) [x, y, yaw]
     init_right_sole: np.ndarray  # (3,) [x, y, yaw]
     init_sole_height: float  # m, z of the sole sites at the initial posture
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def sole_size(self) -> tuple:
+        """(length, width) m of the sole boxes."""
+        return self.spec.sole_size
 
     @property
     def nv(self) -> int:
@@ -81,16 +69,16 @@ def _yaw(xmat: np.ndarray) -> float:
     return float(np.arctan2(rot[1, 0], rot[0, 0]))
 
 
-def initial_qpos(model: mujoco.MjModel) -> np.ndarray:
+def initial_qpos(model: mujoco.MjModel, spec: RobotSpec) -> np.ndarray:
     """Initial posture with the sole midpoint at the origin, soles on the floor."""
     data = mujoco.MjData(model)
     qpos = model.qpos0.copy()
     qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
-    for joint, deg in INITIAL_POSTURE_DEG.items():
-        qpos[model.jnt_qposadr[_id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)]] = np.deg2rad(deg)
+    for joint, rad in spec.initial_posture().items():
+        qpos[model.jnt_qposadr[_id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)]] = rad
     data.qpos[:] = qpos
     mujoco.mj_kinematics(model, data)
-    soles = [_id(model, mujoco.mjtObj.mjOBJ_SITE, s) for s in (LEFT_SOLE_SITE, RIGHT_SOLE_SITE)]
+    soles = [_id(model, mujoco.mjtObj.mjOBJ_SITE, s) for s in (spec.left_sole, spec.right_sole)]
     midpoint = data.site_xpos[soles].mean(axis=0)
     qpos[0:3] -= midpoint
     # start with the soles pressed into the floor by the soft contact's static
@@ -109,33 +97,37 @@ def check_actuators(model: mujoco.MjModel) -> None:
             raise ValueError(f"actuator {k} drives dof {dof}, expected {6 + k}")
 
 
-def load_robot(scene_xml: str = SCENE_XML) -> Robot:
-    """Loads the scene, resolves every name once and computes the initial posture."""
-    model = mujoco.MjModel.from_xml_path(scene_xml)
+def load_robot(name: str = "hrp4") -> Robot:
+    """Builds the robot's scene (hrp4: mjcf/scene.xml; talos: from example-robot-data),
+    resolves every name once and computes the initial posture."""
+    spec = robot_spec(name)
+    model = spec.build()
     check_actuators(model)
-    qpos = initial_qpos(model)
+    qpos = initial_qpos(model, spec)
     data = mujoco.MjData(model)
     data.qpos[:] = qpos
     mujoco.mj_forward(model, data)
 
-    left = _id(model, mujoco.mjtObj.mjOBJ_SITE, LEFT_SOLE_SITE)
-    right = _id(model, mujoco.mjtObj.mjOBJ_SITE, RIGHT_SOLE_SITE)
-    base = _id(model, mujoco.mjtObj.mjOBJ_BODY, BASE_BODY)
+    left = _id(model, mujoco.mjtObj.mjOBJ_SITE, spec.left_sole)
+    right = _id(model, mujoco.mjtObj.mjOBJ_SITE, spec.right_sole)
+    base = _id(model, mujoco.mjtObj.mjOBJ_BODY, spec.base_body)
     posture_dofs = np.array(
-        [model.jnt_dofadr[_id(model, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in POSTURE_JOINTS])
+        [model.jnt_dofadr[_id(model, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in spec.posture_joints])
 
     def sole_pose(site):
         return np.array([data.site_xpos[site, 0], data.site_xpos[site, 1],
                          _yaw(data.site_xmat[site])])
 
     return Robot(
+        spec=spec,
         mj_model=model,
         mjx_model=mjx.put_model(model),
         left_sole_site=left,
         right_sole_site=right,
-        torso_body=_id(model, mujoco.mjtObj.mjOBJ_BODY, TORSO_BODY),
+        torso_body=_id(model, mujoco.mjtObj.mjOBJ_BODY, spec.torso_body),
         base_body=base,
-        sole_geoms=np.array([_id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("l_sole", "r_sole")]),
+        sole_geoms=np.array([_id(model, mujoco.mjtObj.mjOBJ_GEOM, n)
+                             for n in (spec.left_sole, spec.right_sole)]),
         posture_dofs=posture_dofs,
         torque_limit=model.actuator_ctrlrange[:, 1].copy(),
         total_mass=float(model.body_subtreemass[base]),

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hrp4_mjx import render
-from hrp4_mjx.robot import SCENE_XML, initial_qpos
+from hrp4_mjx.robot import SCENE_XML, initial_qpos, robot_spec
 
 W, H = 160, 120
 T = 12
@@ -25,7 +25,7 @@ def model():
 @pytest.fixture(scope="module")
 def qpos(model):
     """T states: the initial posture with a small base motion (forward, sway, yaw)."""
-    q = np.tile(initial_qpos(model), (T, 1))
+    q = np.tile(initial_qpos(model, robot_spec("hrp4")), (T, 1))
     s = np.linspace(0.0, 1.0, T)
     q[:, 0] += 0.10 * s
     q[:, 1] += 0.02 * np.sin(2 * np.pi * s)
