@@ -101,7 +101,7 @@ def plot_scenario_footsteps(path, res: dict, episode: int = 0, title: str = "",
 def plot_time_series(path, res: dict, episode: int = 0, dt_step: float = 0.1, threshold=None,
                      title: str = ""):
     """Per agent step over time: xi, p(act) (hybrid) and whether the agent acted; per tick:
-    the residual r(t) with its threshold and the pushes shaded."""
+    the residual r(t) with its threshold and the pushes shaded; e_L (approach 4 only)."""
     tr = res["trace"]
     live = tr["live"][episode].astype(bool)
     steps = int(live.sum())
@@ -110,7 +110,8 @@ def plot_time_series(path, res: dict, episode: int = 0, dt_step: float = 0.1, th
     ticks = r.shape[0]
     t_tick = np.arange(ticks) * dt_step / tr["residual"].shape[-1]
     push = tr["push_active"][episode][:steps].reshape(-1)
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    has_l = bool(np.any(tr["ang_mom_error"][episode][:steps] > 0))
+    fig, axes = plt.subplots(4 if has_l else 3, 1, figsize=(9, 9 if has_l else 7), sharex=True)
     axes[0].plot(t_step, tr["xi"][episode][:steps], color="tab:purple")
     axes[0].set_ylabel("xi")
     axes[0].set_ylim(-0.05, 1.05)
@@ -127,7 +128,10 @@ def plot_time_series(path, res: dict, episode: int = 0, dt_step: float = 0.1, th
     axes[2].fill_between(t_tick, 0, 1, where=push > 0, transform=axes[2].get_xaxis_transform(),
                          color="k", alpha=0.15, label="push")
     axes[2].set_ylabel("residual r [m^2/s]")
-    axes[2].set_xlabel("t [s]")
+    axes[-1].set_xlabel("t [s]")
+    if has_l:  # approach 4 (report Fig. 11b)
+        axes[3].plot(t_step, tr["ang_mom_error"][episode][:steps], color="tab:green")
+        axes[3].set_ylabel("e_L [kg m^2/s]")
     axes[2].legend(loc="upper right", fontsize=8)
     for ax in axes:
         ax.grid(True, alpha=0.3)

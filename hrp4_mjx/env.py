@@ -359,8 +359,9 @@ class HRP4Env(Env):
         trace = {"com_pos": tinfo.com_pos, "zmp": tinfo.zmp_measured, "residual": res_r,
                  "residual_flag": res_flag, "push_active": push_active, "push_point": push_point,
                  "push_force": push_force, "xi": xi, "acted": metrics["intervened"],
-                 "step_index": timing.index,
-                 "qpos": qpos}
+                 "step_index": timing.index, "qpos": qpos,
+                 # approach 4: e_L = |L - L_des| (x, y) about the support sole (0 otherwise)
+                 "ang_mom_error": jnp.linalg.norm(l_now[:2] - l_des[:2])}
         out = State(pipeline_state=walker, obs=stack, reward=reward, done=done.astype(jnp.float32),
                     metrics=metrics, info=info)
         return out, {"reset_key": k_reset, "trace": trace}
