@@ -21,6 +21,7 @@ nothing non-finite leaves `step` (batch statistics and PPO updates stay clean).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import os
@@ -69,6 +70,12 @@ class HRP4Env(Env):
         if self.ctrl.robot.name != self.cfg.robot:
             raise ValueError(f"EnvConfig.robot = {self.cfg.robot!r} but the controller walks "
                              f"{self.ctrl.robot.name!r}")
+        # the anti-collision box from the robot's sole where not given
+        sole_length, sole_width = self.ctrl.robot.sole_size
+        self.cfg = dataclasses.replace(
+            self.cfg,
+            collision_box_x=self.cfg.collision_box_x or sole_length,
+            collision_box_y=self.cfg.collision_box_y or round(sole_width + 0.04, 6))
         robot, ccfg = self.ctrl.robot, self.ctrl.cfg
         # evaluation: one plan (which may be a validation plan); training: the pool
         self.pool = (self.cfg.eval_plan,) if self.cfg.eval_plan else curriculum.plan_pool(self.cfg)

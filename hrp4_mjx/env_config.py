@@ -32,9 +32,9 @@ class EnvConfig:
     saturation_xy: float = 0.2  # m, cumulative displacement per footstep
     saturation_yaw: float = math.pi / 3  # rad
     anti_collision: bool = False  # Sim 5: keep the next footstep out of a box around the support foot
-    # HRP-4 figures (its sole is 0.25 x 0.13 m): set them for another robot's feet
-    collision_box_x: float = 0.25  # m, half-length of that box along the support foot's x
-    collision_box_y: float = 0.17  # m, half-width along its y (feet 0.13 m wide, 0.2 m apart)
+    # None: from the robot's sole (length x width + 0.04 m): 0.25 x 0.17 m for HRP-4
+    collision_box_x: float | None = None  # m, half-length of that box along the support foot's x
+    collision_box_y: float | None = None  # m, half-width along its y
 
     # --- observation -------------------------------------------------------------
     angular_momentum_obs: bool = False  # approach 4: add L about the support pivot and L_des
@@ -121,9 +121,12 @@ def _validate(cfg: EnvConfig) -> None:
             fail(name, "must be in [0, 1]")
     if cfg.xi_min > cfg.xi_max:
         fail("xi_min", f"must be <= xi_max = {cfg.xi_max}")
-    for name in ("action_bound", "saturation_xy", "saturation_yaw", "collision_box_x",
-                 "collision_box_y", "sigma_vel_ref", "sigma_ang_mom", "sigma_footstep",
-                 "sigma_footstep_bonus", "residual_gain", "residual_threshold"):
+    for name in ("collision_box_x", "collision_box_y"):
+        v = getattr(cfg, name)
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            fail(name, "must be None (from the robot's sole) or a finite number > 0")
+    for name in ("action_bound", "saturation_xy", "saturation_yaw", "sigma_vel_ref", "sigma_ang_mom",
+                 "sigma_footstep", "sigma_footstep_bonus", "residual_gain", "residual_threshold"):
         v = getattr(cfg, name)
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             fail(name, "must be a finite number > 0")

@@ -16,7 +16,7 @@ from hrp4_mjx.plan import build_plan, step_timing
 
 CFG = ControllerConfig()
 ENV = EnvConfig()  # action_bound 0.02, saturation 0.2 m / pi/3, anti_collision off
-ENV_AC = make_env_config(anti_collision=True)  # box 0.25 x 0.17
+ENV_AC = make_env_config(anti_collision=True, collision_box_x=0.25, collision_box_y=0.17)  # HRP-4 box
 
 # Straight plan (n = 20): footstep 0 = right (0, -0.1), 1 = left (0, 0.1); for
 # 2 <= j <= 14 footstep j is at x = 0.1 (j - 1), y = -0.1 (j even, right) / +0.1 (j odd,

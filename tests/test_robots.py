@@ -133,3 +133,17 @@ def test_unknown_robot_is_rejected():
         load_robot("atlas")
     with pytest.raises(ValueError, match="robot"):
         make_env_config(robot="atlas")
+
+
+def test_env_takes_the_robot_and_its_sole_box(talos):
+    from hrp4_mjx.env import HRP4Env
+
+    env = HRP4Env(make_env_config(robot="talos"), controller=ctl.make_controller(talos))
+    assert (env.cfg.collision_box_x, env.cfg.collision_box_y) == (0.20, 0.17)
+    assert env.ctrl.robot.name == "talos"
+    hrp4 = HRP4Env(make_env_config())
+    assert (hrp4.cfg.collision_box_x, hrp4.cfg.collision_box_y) == (0.25, 0.17)
+    with pytest.raises(ValueError, match="talos"):
+        HRP4Env(make_env_config(), controller=ctl.make_controller(talos))
+    with pytest.raises(ValueError, match="collision_box_x"):
+        make_env_config(collision_box_x=-1.0)
