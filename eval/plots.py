@@ -23,6 +23,21 @@ def _sole(ax, x, y, yaw, colour, filled, size=(SOLE_LENGTH_M, SOLE_WIDTH_M)):
     ax.add_patch(rect)
 
 
+def _finish_floor_plan(fig, ax, handles, title, path):
+    """Legend, equal axes in metres, grid; saved and closed."""
+    ax.legend(handles=handles, loc="best", fontsize=8)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.margins(0.1)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_footsteps(path, plan, sole_xy_yaw_landed, com_xy, title="", sole_size=(SOLE_LENGTH_M, SOLE_WIDTH_M)):
     """Planned footsteps filled, actual landings outlined (red left, blue right), CoM dotted.
 
@@ -42,17 +57,7 @@ def plot_footsteps(path, plan, sole_xy_yaw_landed, com_xy, title="", sole_size=(
                mpatches.Patch(color=RIGHT_COLOUR, alpha=0.35, label="planned right"),
                mpatches.Patch(facecolor="none", edgecolor="k", label="actual (outline)"),
                plt.Line2D([], [], linestyle=":", color=COM_COLOUR, label="CoM")]
-    ax.legend(handles=handles, loc="best", fontsize=8)
-    ax.set_aspect("equal")
-    ax.autoscale_view()
-    ax.margins(0.1)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish_floor_plan(fig, ax, handles, title, path)
 
 
 # ---- scenario evaluation plots (report section 4-5) ----------------------------------
@@ -85,17 +90,7 @@ def plot_scenario_footsteps(path, res: dict, episode: int = 0, title: str = "",
                mpatches.Patch(facecolor="none", edgecolor="k", label="executed (outline)"),
                plt.Line2D([], [], linestyle=":", color=COM_COLOUR, label="CoM"),
                plt.Line2D([], [], color="k", marker=">", label="push (1 m = 100 N)")]
-    ax.legend(handles=handles, loc="best", fontsize=8)
-    ax.set_aspect("equal")
-    ax.autoscale_view()
-    ax.margins(0.1)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish_floor_plan(fig, ax, handles, title, path)
 
 
 def plot_time_series(path, res: dict, episode: int = 0, dt_step: float = 0.1, threshold=None,
