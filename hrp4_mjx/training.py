@@ -66,6 +66,11 @@ class TrainConfig:
     normalize_observations: bool = True
     num_evals: int = 10  # also the checkpoint interval
     num_eval_envs: int | None = None  # GPU 256, CPU 8
+    # episode statistics of the TRAINING envs (their own curriculum levels, success, every
+    # reward term) into train_metrics.csv / TensorBoard, through brax's episode logger;
+    # the evaluation rows (metrics.csv) come from brax's evaluator, whose episodes
+    # restart from start_level
+    log_training_metrics: bool = True
     env_overrides: tuple = ()  # (key, value) pairs for EnvConfig
 
     def resolved(self) -> "TrainConfig":
@@ -133,14 +138,17 @@ def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
 
 
 class _Logger:
-    """metrics.csv + TensorBoard + a progress line with ETA."""
+    """metrics.csv (evaluations), train_metrics.csv (training episodes), TensorBoard, and a
+    progress line with ETA."""
 
     def __init__(self, run_dir: str, total_steps: int, step_offset: int, verbose: bool = True):
         self.run_dir, self.total, self.offset, self.verbose = run_dir, total_steps, step_offset, verbose
         self.csv_path = os.path.join(run_dir, "metrics.csv")
+        self.train_csv_path = os.path.join(run_dir, "train_metrics.csv")
         self.t0 = time.time()
-        self.last = (self.t0, step_offset)
-        self.fields = None
+        self.last = {"eval": (self.t0, step_offset), "train": (self.t0, step_offset)}
+        self.fields = {}
+        self.train_level = None
         try:
             from tensorboardX import SummaryWriter
 
@@ -148,28 +156,35 @@ class _Logger:
         except ImportError:  # tensorboardX is a dependency; keep training if it is absent
             self.tb = None
         self.rows = []
+        self.train_rows = []
 
     def __call__(self, step: int, metrics: dict):
         step = int(step) + self.offset
+        kind = "train" if any(k.startswith("episode/") for k in metrics) else "eval"
         now = time.time()
-        rate = (step - self.last[1]) / max(now - self.last[0], 1e-9)
-        self.last = (now, step)
+        last_t, last_step = self.last[kind]
+        rate = (step - last_step) / max(now - last_t, 1e-9)
+        self.last[kind] = (now, step)
         row = {"step": step, "wall_s": now - self.t0, "steps_per_s": rate}
         row.update({k: float(v) for k, v in metrics.items()})
-        self.rows.append(row)
-        new_file = not os.path.exists(self.csv_path)
-        if self.fields is None:
-            self.fields = list(row)
-        with open(self.csv_path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore")
+        (self.train_rows if kind == "train" else self.rows).append(row)
+        path = self.train_csv_path if kind == "train" else self.csv_path
+        new_file = not os.path.exists(path)
+        if kind not in self.fields:
+            self.fields[kind] = list(row)
+        with open(path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.fields[kind], extrasaction="ignore")
             if new_file:
                 writer.writeheader()
             writer.writerow(row)
         if self.tb is not None:
             for k, v in row.items():
                 if k != "step":
-                    self.tb.add_scalar(k, v, step)
+                    self.tb.add_scalar(k if kind == "eval" else f"train/{k}", v, step)
             self.tb.flush()
+        if kind == "train":
+            self.train_level = row.get("episode/level")
+            return
         if not self.verbose:
             return
         done = min(step / max(self.total, 1), 1.0)
@@ -177,6 +192,8 @@ class _Logger:
         key = {k: row.get(k) for k in ("eval/episode_reward", "eval/episode_plan_completed",
                                         "eval/episode_level")}
         text = " ".join(f"{k.split('/')[-1]}={v:.2f}" for k, v in key.items() if v is not None)
+        if self.train_level is not None:
+            text += f" train_level={self.train_level:.1f}"
         print(f"\r[train] {100 * done:5.1f}% step {step}/{self.total} {rate:.0f} steps/s "
               f"ETA {eta / 60:.1f} min {text}", end="", file=sys.stderr, flush=True)
 
@@ -242,6 +259,7 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
         restore_checkpoint_path=restore,
         progress_fn=logger,
         policy_params_fn=save_params,
+        log_training_metrics=cfg.log_training_metrics,
     )
     wall = time.time() - t0
     last = logger.rows[-1] if logger.rows else {}
@@ -250,6 +268,10 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
         "num_envs": cfg.num_envs, "num_timesteps": cfg.num_timesteps, "resumed_from_step": offset,
         "train_wall_s": wall, "steps_per_s": remaining / wall,
         "final_eval": {k: v for k, v in last.items() if k.startswith("eval/")},
+        # the training envs' own episodes over the last logging window (curriculum level,
+        # success, reward): what the curriculum reached
+        "final_training_episodes": ({k: v for k, v in logger.train_rows[-1].items()
+                                     if k.startswith("episode/")} if logger.train_rows else {}),
     }
     with open(os.path.join(run_dir, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)

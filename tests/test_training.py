@@ -2,6 +2,7 @@
 folder, checkpoints, resume and the policy loader, for the standard and the hybrid head.
 Slow by nature (each ppo.train compiles the env step twice): one run per head, shared."""
 
+import csv
 import json
 import os
 
@@ -43,6 +44,11 @@ def test_run_folder_and_checkpoints(standard_run):
     assert "eval/episode_reward/state" in rows[0] and "eval/episode_termination/fall" in rows[0]
     assert os.path.isdir(os.path.join(run, "tb")) and os.listdir(os.path.join(run, "tb"))
     assert summary["steps_per_s"] > 0 and "eval/episode_reward" in summary["final_eval"]
+    # the training envs' own episode statistics, through brax's episode logger
+    with open(os.path.join(run, "train_metrics.csv")) as f:
+        train_rows = list(csv.DictReader(f))
+    assert train_rows and "episode/sps" in train_rows[0]
+    assert "episode/sps" in summary["final_training_episodes"]
 
 
 def test_restored_policy_acts_like_the_trained_one(standard_run):
