@@ -5,6 +5,7 @@
   out_dir/checkpoints/<step>/  orbax checkpoints (brax's format: normalizer, policy, value
                                params + the network config), one per evaluation
   out_dir/metrics.csv          one row per evaluation: step, steps/s, every metric
+  out_dir/train_metrics.csv    the training envs' episodes (level, success, rewards)
   out_dir/tb/                  TensorBoard events of the same
   out_dir/summary.json         final evaluation summary
 
