@@ -99,10 +99,24 @@ def scenario_env_config(agent: Agent, scenario: str, **overrides) -> EnvConfig:
     """The agent's own env config (action layout, observation) under a scenario."""
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; choose one of {sorted(SCENARIOS)}")
+    return agent_env_config(agent, **{**SCENARIOS[scenario], **overrides})
+
+
+def agent_env_config(agent: Agent, **overrides) -> EnvConfig:
+    """EnvConfig with the agent's own AGENT_FIELDS (and approach 4's reward switch) plus
+    `overrides` (the plan, disturbances, curriculum of an evaluation)."""
     mine = {k: getattr(agent.env_cfg, k) for k in AGENT_FIELDS}
     if agent.env_cfg.angular_momentum_obs:
         mine["use_ang_mom_reward"] = agent.env_cfg.use_ang_mom_reward
-    return make_env_config(None, **{**mine, **SCENARIOS[scenario], **overrides})
+    return make_env_config(None, **{**mine, **overrides})
+
+
+def _sweep_env_config(agent: Agent, plan: str, **overrides) -> EnvConfig:
+    """A sweep's episodes: flat floor (each episode's slope or push set per episode), no
+    random pushes, no curriculum."""
+    return agent_env_config(agent, **{"eval_plan": plan, "disturbances": True, "push_probability": 0.0,
+                                      "curriculum": False, "fixed_slope_x": 0.0, "fixed_slope_y": 0.0,
+                                      **overrides})
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -353,10 +367,7 @@ def sweep_slope(agent: Agent, angles_deg, episodes_per_point: int, plan: str = "
     points = [(d, a) for d in directions for a in angles]
     slopes = np.array([slope_for_direction(d, math.radians(a)) for d, a in points for _ in
                        range(episodes_per_point)], np.float32)
-    cfg = make_env_config(None, **{**{k: getattr(agent.env_cfg, k) for k in AGENT_FIELDS},
-                                   "eval_plan": plan, "disturbances": True, "push_probability": 0.0,
-                                   "curriculum": False, "fixed_slope_x": 0.0, "fixed_slope_y": 0.0,
-                                   **overrides})
+    cfg = _sweep_env_config(agent, plan, **overrides)
     res = run_episodes(cfg, agent, len(slopes), seed=seed, record=0, slopes=slopes, log=log)
     ok = (res["success"] > 0).reshape(len(points), episodes_per_point)
     table, limits = [], {}
@@ -392,10 +403,7 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
     force = np.array([[f * math.cos(angles[k]), f * math.sin(angles[k]), 0.0]
                       for k, f in points for _ in range(episodes_per_point)], np.float32)
     step = np.array([push_step + e % 5 for _ in points for e in range(episodes_per_point)], np.int32)
-    cfg = make_env_config(None, **{**{k: getattr(agent.env_cfg, k) for k in AGENT_FIELDS},
-                                   "eval_plan": plan, "disturbances": True, "push_probability": 0.0,
-                                   "curriculum": False, "fixed_slope_x": 0.0, "fixed_slope_y": 0.0,
-                                   **overrides})
+    cfg = _sweep_env_config(agent, plan, **overrides)
     res = run_episodes(cfg, agent, len(force), seed=seed, record=0,
                        forced_push=ForcedPush(step=step, force=force, body=bodies[body]), log=log)
     ok = (res["success"] > 0).reshape(len(points), episodes_per_point)
@@ -413,16 +421,5 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
             "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
 
 
-def plan_agent_steps(plan_name: str, ticks_per_step: int = 10) -> int:
-    """Agent steps until a named plan is complete (step index >= n - 3)."""
-    from hrp4_mjx import controller as ctl
-    from hrp4_mjx.robot import load_robot
-
-    ctrl = ctl.make_controller(load_robot())
-    plan = ctl.build_plan(ctrl, plan_name)
-    n = int(plan.num_steps)
-    return int(math.ceil(int(plan.start_tick[max(n - 3, 0)]) / ticks_per_step))
-
-
-__all__ = ["Agent", "nominal_agent", "load_agent", "run_episodes", "run_scenario", "summarize",
-           "sweep_slope", "sweep_push", "wilson_interval", "slope_for_direction"]
+__all__ = ["Agent", "nominal_agent", "load_agent", "agent_env_config", "run_episodes", "run_scenario",
+           "summarize", "sweep_slope", "sweep_push", "wilson_interval", "slope_for_direction"]

@@ -17,7 +17,6 @@ robot (lateral foot offset, ZMP box, gains). Nothing else in the library names a
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import os
 import xml.etree.ElementTree as ET
@@ -47,7 +46,6 @@ class RobotSpec:
     controller_overrides: tuple = ()
     left_sole: str = "l_sole"  # site and geom name
     right_sole: str = "r_sole"
-    push_body: str = ""  # body pushed as "torso" by the env (default: torso_body)
 
     def digest(self) -> str:
         """Hash of the model's source files and this spec's figures (cache keys)."""
@@ -208,8 +206,9 @@ def build_talos() -> mujoco.MjModel:
                           ctrlrange=[-limits[j.name], limits[j.name]], ctrllimited=True,
                           gear=[1, 0, 0, 0, 0, 0])
     length, width = TALOS_SOLE
+    frames = _sole_frames(urdf_root)
     for side, name in (("left_sole_link", "l_sole"), ("right_sole_link", "r_sole")):
-        parent, offset = _sole_frames(urdf_root)[side]
+        parent, offset = frames[side]
         body = spec.body(parent)
         body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX,
                       size=[length / 2, width / 2, SOLE_THICKNESS_M / 2],
@@ -252,7 +251,6 @@ TALOS = RobotSpec(
 ROBOTS = {"hrp4": HRP4, "talos": TALOS}
 
 
-@functools.lru_cache(maxsize=None)
 def robot_spec(name: str) -> RobotSpec:
     if name not in ROBOTS:
         raise ValueError(f"unknown robot {name!r}; choose one of {sorted(ROBOTS)}")
