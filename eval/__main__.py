@@ -254,7 +254,14 @@ def cmd_render(args) -> int:
 
 
 def cmd_report(args) -> int:
-    """Every figure and the comparison table for nominal + the given runs, with an index."""
+    """Every figure and the comparison table for nominal + the given runs, with an index.
+    With --collect, nothing is run: the table and the index are rebuilt from the
+    metrics.json / sweep_*.json already under --out (e.g. written by parallel processes)."""
+    if args.collect:
+        rows, sections, sweeps = _collect_report(args.out)
+        table = _write_report(args.out, rows, sections, sweeps)
+        print(table)
+        return 0
     from eval import plots
     from hrp4_mjx import evaluate
 
@@ -283,7 +290,39 @@ def cmd_report(args) -> int:
             _write_json(os.path.join(args.out, f"sweep_{kind}.json"), sweeps[kind])
             plots.plot_sweep_polygon(os.path.join(args.out, f"sweep_{kind}.png"), sweeps[kind],
                                      title=f"maximum {kind}, {args.sweep_episodes} episodes per point")
-    _write_json(os.path.join(args.out, "table.json"), rows)
+        sweeps = {kind: f"sweep_{kind}.png" for kind in sweeps}
+    print(_write_report(args.out, rows, sections, sweeps))
+    return 0
+
+
+def _collect_report(out: str):
+    """(rows, sections, sweeps) from the metrics.json and sweep_<kind>.json files under out:
+    sections as (folder relative to out, metrics), in scenario order then agent name."""
+    from hrp4_mjx.scenarios import SCENARIOS
+
+    if not os.path.isdir(out):
+        raise ValueError(f"--collect: {out!r} is not a folder")
+    order = {name: i for i, name in enumerate(SCENARIOS)}
+    found, sweeps = [], {}
+    for root, _, files in os.walk(out):
+        rel = os.path.relpath(root, out)
+        if "metrics.json" in files:
+            with open(os.path.join(root, "metrics.json")) as f:
+                found.append((rel, json.load(f)))
+        for kind in ("slope", "push"):
+            if f"sweep_{kind}.png" in files:
+                sweeps[kind] = os.path.join(rel, f"sweep_{kind}.png")
+    if not found:
+        raise ValueError(f"--collect: no metrics.json under {out!r}")
+    found.sort(key=lambda t: (order.get(t[1].get("scenario"), len(order)), t[1].get("residual_gate", False),
+                              t[1].get("agent", ""), t[0]))
+    return [m for _, m in found], found, sweeps
+
+
+def _write_report(out: str, rows: list, sections: list, sweeps: dict) -> str:
+    """table.json, table.md and index.html in out; sweeps maps a kind to its figure's path
+    relative to out. Returns the markdown table."""
+    _write_json(os.path.join(out, "table.json"), rows)
     lines = ["| scenario | agent | episodes | success | 95% CI | falls (main reason) "
              "| footstep dev. mean / max (m) | CoM vel. err. (m/s) | interventions / episode |",
              "|---|---|---:|---:|---|---|---|---:|---:|"]
@@ -291,28 +330,29 @@ def cmd_report(args) -> int:
         falls = {k: v for k, v in m["falls_by_reason"].items() if v}
         main = max(falls, key=falls.get) if falls else "-"
         lo, hi = m["success_rate_ci95"]
-        lines.append(f"| {m['scenario']} | {m['agent']} | {m['episodes']} | {100 * m['success_rate']:.1f}% "
+        agent = m["agent"] + (" (residual-gated)" if m.get("residual_gate") else "")
+        lines.append(f"| {m['scenario']} | {agent} | {m['episodes']} | {100 * m['success_rate']:.1f}% "
                      f"| {100 * lo:.1f}-{100 * hi:.1f}% | {sum(falls.values())} ({main}) "
                      f"| {m['footstep_deviation_m']['mean']:.3f} / {m['footstep_deviation_m']['max']:.3f} "
                      f"| {m['com_velocity_error_mps']['mean']:.3f} | {m['interventions_per_episode']:.1f} |")
     table = "\n".join(lines)
-    with open(os.path.join(args.out, "table.md"), "w") as f:
+    with open(os.path.join(out, "table.md"), "w") as f:
         f.write(table + "\n")
+    devices = sorted({m.get("device", "-") for m in rows})
     html = ["<html><head><meta charset='utf-8'><title>hrp4_mjx report</title></head><body>",
-            f"<h1>hrp4_mjx evaluation report</h1><p>device: {rows[0]['device'] if rows else '-'}; "
-            f"{args.episodes} episodes per scenario</p><pre>{table}</pre>"]
-    for kind in sweeps:
-        html.append(f"<h2>sweep: {kind}</h2><img src='sweep_{kind}.png'>")
+            f"<h1>hrp4_mjx evaluation report</h1><p>device: {', '.join(devices) or '-'}</p>"
+            f"<pre>{table}</pre>"]
+    for kind, path in sweeps.items():
+        html.append(f"<h2>sweep: {kind}</h2><img src='{path}'>")
     for tag, m in sections:
         html.append(f"<h2>{tag}: {100 * m['success_rate']:.1f}% success</h2>"
                     f"<img src='{tag}/footsteps.png' width='48%'>"
                     f"<img src='{tag}/time_series.png' width='48%'>"
                     f"<p><a href='{tag}/metrics.json'>metrics.json</a></p>")
     html.append("</body></html>")
-    with open(os.path.join(args.out, "index.html"), "w") as f:
+    with open(os.path.join(out, "index.html"), "w") as f:
         f.write("\n".join(html))
-    print(table)
-    return 0
+    return table
 
 
 def _name_list(text: str):
@@ -407,6 +447,8 @@ def main(argv=None) -> int:
     p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:1"))
     p.add_argument("--forces", type=_float_grid, default=_float_grid("0:300:25"))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--collect", action="store_true",
+                   help="run nothing: rebuild the table and index from the results already under --out")
     p.add_argument("--out", required=True)
     p.set_defaults(fn=cmd_report)
 

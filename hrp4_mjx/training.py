@@ -72,6 +72,12 @@ class TrainConfig:
     # the evaluation rows (metrics.csv) come from brax's evaluator, whose episodes
     # restart from start_level
     log_training_metrics: bool = True
+    training_metrics_steps: int | None = None  # env steps between those rows; None = every PPO step
+    # wall-clock budget (s, from the start of train(), compiles included): checked at every
+    # evaluation, after that evaluation's checkpoint is written, so the run stops cleanly at
+    # the first evaluation past the budget (up to one interval late) with the newest
+    # checkpoint as its result. None = train all num_timesteps.
+    max_train_s: float | None = None
     env_overrides: tuple = ()  # (key, value) pairs for EnvConfig
 
     def resolved(self) -> "TrainConfig":
@@ -98,6 +104,15 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be in (0, 1], got {getattr(self, name)!r}")
         if self.entropy_cost < 0:
             raise ValueError(f"TrainConfig.entropy_cost must be >= 0, got {self.entropy_cost!r}")
+        if self.training_metrics_steps is not None and (
+                not isinstance(self.training_metrics_steps, int) or self.training_metrics_steps < 1):
+            raise ValueError(f"TrainConfig.training_metrics_steps must be None or an int >= 1, "
+                             f"got {self.training_metrics_steps!r}")
+        budget = self.max_train_s
+        if budget is not None and not (isinstance(budget, (int, float)) and math.isfinite(budget)
+                                       and budget > 0):
+            raise ValueError(f"TrainConfig.max_train_s must be None or a finite number > 0 (seconds), "
+                             f"got {self.max_train_s!r}")
         for name in ("num_updates_per_batch", "unroll_length", "num_evals"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {getattr(self, name)!r}")
@@ -138,12 +153,19 @@ def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
     return os.path.join(ckpt_dir, f"{steps[-1]:012d}"), steps[-1]
 
 
+class TimeBudgetReached(Exception):
+    """Raised by the logger at the first evaluation past TrainConfig.max_train_s."""
+
+
 class _Logger:
     """metrics.csv (evaluations), train_metrics.csv (training episodes), TensorBoard, and a
-    progress line with ETA."""
+    progress line with ETA. With `max_train_s`, raises TimeBudgetReached at the first
+    evaluation past it (brax calls policy_params_fn, our checkpoint, before progress_fn)."""
 
-    def __init__(self, run_dir: str, total_steps: int, step_offset: int, verbose: bool = True):
+    def __init__(self, run_dir: str, total_steps: int, step_offset: int, verbose: bool = True,
+                 max_train_s: float | None = None):
         self.run_dir, self.total, self.offset, self.verbose = run_dir, total_steps, step_offset, verbose
+        self.max_train_s = max_train_s
         self.csv_path = os.path.join(run_dir, "metrics.csv")
         self.train_csv_path = os.path.join(run_dir, "train_metrics.csv")
         self.t0 = time.time()
@@ -186,8 +208,12 @@ class _Logger:
         if kind == "train":
             self.train_level = row.get("episode/level")
             return
-        if not self.verbose:
-            return
+        if self.verbose:
+            self._print_progress(now, step, rate, row)
+        if self.max_train_s is not None and now - self.t0 >= self.max_train_s and step > self.offset:
+            raise TimeBudgetReached(step)
+
+    def _print_progress(self, now, step, rate, row):
         done = min(step / max(self.total, 1), 1.0)
         eta = (now - self.t0) * (1 - done) / max(done - self.offset / max(self.total, 1), 1e-9)
         key = {k: row.get(k) for k in ("eval/episode_reward", "eval/episode_plan_completed",
@@ -201,7 +227,7 @@ class _Logger:
 
 def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     """Trains; returns (make_policy, params, summary dict)."""
-    from hrp4_mjx.env import HRP4Env, wrap_for_training
+    from hrp4_mjx.env import HRP4Env
 
     cfg = cfg.resolved()
     cfg.check_batch(jax.local_device_count())
@@ -228,15 +254,47 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
         raise ValueError(f"--resume: the checkpoint is at step {offset} >= "
                          f"num_timesteps = {cfg.num_timesteps}")
     env = HRP4Env(env_cfg)
-    logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress)
+    logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress, max_train_s=cfg.max_train_s)
     ckpt_root = os.path.join(run_dir, "checkpoints")
+    newest = {}
 
     def save_params(step, make_policy, params):
         # named by the global step (brax counts the steps of this call only)
         save_checkpoint(ckpt_root, int(step) + offset, params)
+        newest.update(make_policy=make_policy, params=params, step=int(step))
 
     t0 = time.time()
-    make_policy, params, _ = ppo.train(
+    try:
+        make_policy, params, _ = _run_ppo(cfg, env, env_cfg, remaining, restore, offset, logger, save_params)
+        trained, stopped_by_budget = remaining, False
+    except TimeBudgetReached:
+        make_policy, params = newest["make_policy"], newest["params"]
+        trained, stopped_by_budget = newest["step"], True
+    wall = time.time() - t0
+    last = logger.rows[-1] if logger.rows else {}
+    summary = {
+        "preset": cfg.preset, "device": str(jax.devices()[0].device_kind),
+        "num_envs": cfg.num_envs, "num_timesteps": cfg.num_timesteps, "resumed_from_step": offset,
+        "trained_steps": trained, "final_step": offset + trained,
+        "stopped_by_time_budget": stopped_by_budget, "max_train_s": cfg.max_train_s,
+        "train_wall_s": wall, "steps_per_s": trained / wall,
+        "final_eval": {k: v for k, v in last.items() if k.startswith("eval/")},
+        # the training envs' own episodes over the last logging window (curriculum level,
+        # success, reward): what the curriculum reached
+        "final_training_episodes": ({k: v for k, v in logger.train_rows[-1].items()
+                                     if k.startswith("episode/")} if logger.train_rows else {}),
+    }
+    with open(os.path.join(run_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    if progress:
+        print(file=sys.stderr)
+    return make_policy, params, summary
+
+
+def _run_ppo(cfg, env, env_cfg, remaining, restore, offset, logger, save_params):
+    from hrp4_mjx.env import wrap_for_training
+
+    return ppo.train(
         environment=env,
         num_timesteps=remaining,
         episode_length=env_cfg.max_agent_steps,
@@ -261,24 +319,8 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
         progress_fn=logger,
         policy_params_fn=save_params,
         log_training_metrics=cfg.log_training_metrics,
+        training_metrics_steps=cfg.training_metrics_steps,
     )
-    wall = time.time() - t0
-    last = logger.rows[-1] if logger.rows else {}
-    summary = {
-        "preset": cfg.preset, "device": str(jax.devices()[0].device_kind),
-        "num_envs": cfg.num_envs, "num_timesteps": cfg.num_timesteps, "resumed_from_step": offset,
-        "train_wall_s": wall, "steps_per_s": remaining / wall,
-        "final_eval": {k: v for k, v in last.items() if k.startswith("eval/")},
-        # the training envs' own episodes over the last logging window (curriculum level,
-        # success, reward): what the curriculum reached
-        "final_training_episodes": ({k: v for k, v in logger.train_rows[-1].items()
-                                     if k.startswith("episode/")} if logger.train_rows else {}),
-    }
-    with open(os.path.join(run_dir, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=2)
-    if progress:
-        print(file=sys.stderr)
-    return make_policy, params, summary
 
 
 def save_checkpoint(root: str, step: int, params) -> str:

@@ -105,3 +105,24 @@ def test_bad_config_fails_before_compiling():
     # several devices: each takes batch_size / devices samples of every minibatch
     with pytest.raises(ValueError, match="batch_size = 1 must be divisible by the 2"):
         training.TrainConfig(num_envs=2, batch_size=1, num_minibatches=2).check_batch(2)
+
+
+def test_time_budget_stops_cleanly_at_an_evaluation(tmp_path):
+    """max_train_s: the run stops at the first evaluation past the budget, with that
+    evaluation's checkpoint as its result and a summary that says so."""
+    run = str(tmp_path / "budget")
+    _, params, summary = training.train(_cfg("approach3", 400, max_train_s=1e-3), run, progress=False)
+    assert summary["stopped_by_time_budget"] is True
+    # num_evals=3 over 400 steps: the first evaluation after step 0 is at a third of the run
+    assert 0 < summary["trained_steps"] < 400 and summary["final_step"] == summary["trained_steps"]
+    ckpts = sorted(int(c) for c in os.listdir(os.path.join(run, "checkpoints")))
+    assert ckpts[-1] == summary["trained_steps"]
+    _, restored = training.load_policy(run)
+    np.testing.assert_array_equal(jax.tree.leaves(restored)[0], jax.tree.leaves(params)[0])
+
+
+def test_bad_time_budget_is_rejected():
+    with pytest.raises(ValueError, match="max_train_s"):
+        training.TrainConfig(max_train_s=-5)
+    with pytest.raises(ValueError, match="training_metrics_steps"):
+        training.TrainConfig(training_metrics_steps=0)
