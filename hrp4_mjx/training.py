@@ -215,14 +215,15 @@ class _Logger:
 
     def _print_progress(self, now, step, rate, row):
         done = min(step / max(self.total, 1), 1.0)
-        eta = (now - self.t0) * (1 - done) / max(done - self.offset / max(self.total, 1), 1e-9)
+        progressed = done - self.offset / max(self.total, 1)
+        eta = f"{(now - self.t0) * (1 - done) / progressed / 60:.1f} min" if progressed > 0 else "-"
         key = {k: row.get(k) for k in ("eval/episode_reward", "eval/episode_plan_completed",
                                         "eval/episode_level")}
         text = " ".join(f"{k.split('/')[-1]}={v:.2f}" for k, v in key.items() if v is not None)
         if self.train_level is not None:
             text += f" train_level={self.train_level:.1f}"
         print(f"\r[train] {100 * done:5.1f}% step {step}/{self.total} {rate:.0f} steps/s "
-              f"ETA {eta / 60:.1f} min {text}", end="", file=sys.stderr, flush=True)
+              f"ETA {eta} {text}", end="", file=sys.stderr, flush=True)
 
 
 def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
@@ -269,7 +270,9 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
         trained, stopped_by_budget = remaining, False
     except TimeBudgetReached:
         make_policy, params = newest["make_policy"], newest["params"]
-        trained, stopped_by_budget = newest["step"], True
+        # at the last evaluation brax has trained everything already: not cut short
+        trained = newest["step"]
+        stopped_by_budget = trained < remaining
     wall = time.time() - t0
     last = logger.rows[-1] if logger.rows else {}
     summary = {

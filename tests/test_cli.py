@@ -78,3 +78,42 @@ def test_eval_commands_reject_bad_input_before_compiling(tmp_path):
     out = _run("render", "--scenario", "sim1", "--width", "321", "--out", str(tmp_path / "v.mp4"))
     assert out.returncode == 2 and "321" in out.stderr
     assert not any(tmp_path.iterdir())
+
+
+def _metrics(scenario, agent, successes, gated=False):
+    n = 4
+    return {"scenario": scenario, "agent": agent, "residual_gate": gated, "episodes": n,
+            "success_rate": successes / n, "success_rate_ci95": [0.1, 0.9],
+            "falls_by_reason": {"mpc_infeasible": n - successes, "fall": 0},
+            "footstep_deviation_m": {"mean": 0.01, "max": 0.02},
+            "com_velocity_error_mps": {"mean": 0.03}, "interventions_per_episode": 1.5,
+            "device": "cpu"}
+
+
+def test_report_collect_rebuilds_table_and_index_from_parallel_results(tmp_path):
+    import json
+
+    layout = {"sim3/sim3_nominal": _metrics("sim3", "nominal", 0),
+              "sim1/sim1_hybrid@100": _metrics("sim1", "hybrid@100", 3),
+              "gated/sim1_hybrid": _metrics("sim1", "hybrid@100", 4, gated=True),
+              "sim1/sim1_nominal": _metrics("sim1", "nominal", 1)}
+    for rel, m in layout.items():
+        (tmp_path / rel).mkdir(parents=True)
+        (tmp_path / rel / "metrics.json").write_text(json.dumps(m))
+    (tmp_path / "sweep_slope").mkdir()
+    (tmp_path / "sweep_slope" / "sweep_slope.png").write_bytes(b"png")
+    out = _run("report", "--collect", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    rows = [r for r in (tmp_path / "table.md").read_text().splitlines() if r.startswith("| sim")]
+    # scenario order, ungated before gated, then agent name
+    assert [r.split("|")[1:3] for r in rows] == [
+        [" sim1 ", " hybrid@100 "], [" sim1 ", " nominal "], [" sim1 ", " hybrid@100 (residual-gated) "],
+        [" sim3 ", " nominal "]]
+    assert "| 75.0% |" in rows[0] and "| 3 (mpc_infeasible) |" in rows[1]
+    index = (tmp_path / "index.html").read_text()
+    assert "sweep_slope/sweep_slope.png" in index and "gated/sim1_hybrid/footsteps.png" in index
+    assert len(json.loads((tmp_path / "table.json").read_text())) == 4
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    out = _run("report", "--collect", "--out", str(empty))
+    assert out.returncode == 2 and "no metrics.json" in out.stderr
