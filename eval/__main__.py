@@ -303,15 +303,29 @@ def _collect_report(out: str):
     if not os.path.isdir(out):
         raise ValueError(f"--collect: {out!r} is not a folder")
     order = {name: i for i, name in enumerate(SCENARIOS)}
-    found, sweeps = [], {}
-    for root, _, files in os.walk(out):
+    found, sweep_lists = [], {"slope": {}, "push": {}}
+    for root, _, files in sorted(os.walk(out)):
         rel = os.path.relpath(root, out)
         if "metrics.json" in files:
             with open(os.path.join(root, "metrics.json")) as f:
                 found.append((rel, json.load(f)))
-        for kind in ("slope", "push"):
-            if f"sweep_{kind}.png" in files:
-                sweeps[kind] = os.path.join(rel, f"sweep_{kind}.png")
+        for kind in sweep_lists:
+            if f"sweep_{kind}.json" in files:
+                with open(os.path.join(root, f"sweep_{kind}.json")) as f:
+                    for sw in json.load(f):  # one entry per agent; the first found wins
+                        sweep_lists[kind].setdefault(sw["agent"], sw)
+    sweeps = {}
+    for kind, by_agent in sweep_lists.items():
+        if not by_agent:
+            continue
+        from eval import plots
+
+        merged = sorted(by_agent.values(), key=lambda sw: (sw["agent"] != "nominal", sw["agent"]))
+        _write_json(os.path.join(out, f"sweep_{kind}.json"), merged)
+        per_point = sorted({sw["episodes_per_point"] for sw in merged})
+        plots.plot_sweep_polygon(os.path.join(out, f"sweep_{kind}.png"), merged,
+                                 title=f"maximum {kind}, {'/'.join(map(str, per_point))} episodes per point")
+        sweeps[kind] = f"sweep_{kind}.png"
     if not found:
         raise ValueError(f"--collect: no metrics.json under {out!r}")
     found.sort(key=lambda t: (order.get(t[1].get("scenario"), len(order)), t[1].get("residual_gate", False),
@@ -324,8 +338,8 @@ def _write_report(out: str, rows: list, sections: list, sweeps: dict) -> str:
     relative to out. Returns the markdown table."""
     _write_json(os.path.join(out, "table.json"), rows)
     lines = ["| scenario | agent | episodes | success | 95% CI | falls (main reason) "
-             "| footstep dev. mean / max (m) | CoM vel. err. (m/s) | interventions / episode |",
-             "|---|---|---:|---:|---|---|---|---:|---:|"]
+             "| footstep dev. mean / max (m) | CoM vel. err. (m/s) | interventions / episode | device |",
+             "|---|---|---:|---:|---|---|---|---:|---:|---|"]
     for m in rows:
         falls = {k: v for k, v in m["falls_by_reason"].items() if v}
         main = max(falls, key=falls.get) if falls else "-"
@@ -334,7 +348,8 @@ def _write_report(out: str, rows: list, sections: list, sweeps: dict) -> str:
         lines.append(f"| {m['scenario']} | {agent} | {m['episodes']} | {100 * m['success_rate']:.1f}% "
                      f"| {100 * lo:.1f}-{100 * hi:.1f}% | {sum(falls.values())} ({main}) "
                      f"| {m['footstep_deviation_m']['mean']:.3f} / {m['footstep_deviation_m']['max']:.3f} "
-                     f"| {m['com_velocity_error_mps']['mean']:.3f} | {m['interventions_per_episode']:.1f} |")
+                     f"| {m['com_velocity_error_mps']['mean']:.3f} | {m['interventions_per_episode']:.1f} "
+                     f"| {m.get('device', '-')} |")
     table = "\n".join(lines)
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(table + "\n")

@@ -100,8 +100,12 @@ def test_report_collect_rebuilds_table_and_index_from_parallel_results(tmp_path)
     for rel, m in layout.items():
         (tmp_path / rel).mkdir(parents=True)
         (tmp_path / rel / "metrics.json").write_text(json.dumps(m))
-    (tmp_path / "sweep_slope").mkdir()
-    (tmp_path / "sweep_slope" / "sweep_slope.png").write_bytes(b"png")
+    def sweep(agent, limit):
+        return {"kind": "slope", "agent": agent, "unit": "deg", "episodes_per_point": 2,
+                "limits": {d: {"all": limit, "any": limit + 1} for d in ("+X", "-X", "+Y", "-Y")}}
+    for folder, agent, limit in (("sweep_slope_a3", "approach3@9", 2.0), ("sweep_slope_nom", "nominal", 0.5)):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "sweep_slope.json").write_text(json.dumps([sweep(agent, limit)]))
     out = _run("report", "--collect", "--out", str(tmp_path))
     assert out.returncode == 0, out.stderr
     rows = [r for r in (tmp_path / "table.md").read_text().splitlines() if r.startswith("| sim")]
@@ -111,8 +115,15 @@ def test_report_collect_rebuilds_table_and_index_from_parallel_results(tmp_path)
         [" sim3 ", " nominal "]]
     assert "| 75.0% |" in rows[0] and "| 3 (mpc_infeasible) |" in rows[1]
     index = (tmp_path / "index.html").read_text()
-    assert "sweep_slope/sweep_slope.png" in index and "gated/sim1_hybrid/footsteps.png" in index
+    assert "'sweep_slope.png'" in index and "gated/sim1_hybrid/footsteps.png" in index
     assert len(json.loads((tmp_path / "table.json").read_text())) == 4
+    # the per-agent sweeps merged into one polygon plot, nominal first
+    merged = json.loads((tmp_path / "sweep_slope.json").read_text())
+    assert [sw["agent"] for sw in merged] == ["nominal", "approach3@9"]
+    assert (tmp_path / "sweep_slope.png").stat().st_size > 1000
+    # collecting again finds its own merged file too and changes nothing
+    assert _run("report", "--collect", "--out", str(tmp_path)).returncode == 0
+    assert json.loads((tmp_path / "sweep_slope.json").read_text()) == merged
     empty = tmp_path / "empty"
     empty.mkdir()
     out = _run("report", "--collect", "--out", str(empty))

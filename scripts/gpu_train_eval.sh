@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Issues 4 + 5 in ONE GPU call (the device is scarce): approach3 and hybrid trained at the
+# same time on one card, each stopped by its wall-clock budget; then every evaluation of
+# the two agents as parallel processes (compiles are CPU-bound, so one process per
+# scenario / sweep compiles side by side), all cut at a global deadline so the call
+# returns within its limit. Results: $OUT/runs/<preset>, $OUT/report/... (the nominal
+# controller's tables come from the CPU; `python -m eval report --collect` merges).
+# Usage: scripts/gpu_train_eval.sh [train_budget_s] [start_level] [deadline_s] [episodes]
+# Env: SCENARIOS (default "sim3 sim1"), GATED (residual-gated, default "sim3 sim1"), SWEEPS=1.
+set -u
+SCENARIOS=${SCENARIOS:-sim3 sim1}
+GATED=${GATED:-sim3 sim1}
+SWEEPS=${SWEEPS:-0}
+BUDGET=${1:-400}
+LEVEL=${2:-50}
+DEADLINE=${3:-570}
+EPISODES=${4:-256}
+OUT=${OUT:-/tmp/out}
+T0=$(date +%s)
+left() { echo $((DEADLINE - ($(date +%s) - T0))); }
+mkdir -p "$OUT/runs" "$OUT/report/logs"
+export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+for name in approach3 hybrid; do
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 timeout $((BUDGET + 90)) python3 -m train --preset $name \
+    --out "$OUT/runs/$name" --num-envs 4096 --timesteps 10000000 \
+    --set "max_train_s=$BUDGET" --set num_evals=10 --set num_eval_envs=256 --set max_agent_steps=320 \
+    --set "start_level=$LEVEL" --set experience_failed=0 --set training_metrics_steps=500000 \
+    > "$OUT/train_$name.log" 2>&1 &
+done
+wait
+echo "training done after $(( $(date +%s) - T0 )) s"
+rm -rf /tmp/runs && cp -r "$OUT/runs" /tmp/runs
+export XLA_PYTHON_CLIENT_PREALLOCATE=false  # the evaluation processes share the card
+R="$OUT/report"
+T=$(left)
+for run in approach3 hybrid; do
+  ck="$OUT/runs/$run"
+  [ -d "$ck/checkpoints" ] || continue
+  for s in $SCENARIOS; do
+    timeout "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
+      --out "$R/$s/${s}_$run" > "$R/logs/${s}_$run.log" 2>&1 &
+  done
+  for s in $GATED; do
+    timeout "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
+      --residual-gate --out "$R/gated/${s}_$run" > "$R/logs/gated_${s}_$run.log" 2>&1 &
+  done
+  if [ "$SWEEPS" = 1 ]; then
+    timeout "$T" python3 -m eval sweep-slope --checkpoint "$ck" --episodes 16 --angles 0:8:1 \
+      --out "$R/sweep_slope_$run" > "$R/logs/sweep_slope_$run.log" 2>&1 &
+    timeout "$T" python3 -m eval sweep-push --checkpoint "$ck" --episodes 16 --forces 0:300:25 \
+      --out "$R/sweep_push_$run" > "$R/logs/sweep_push_$run.log" 2>&1 &
+  fi
+done
+wait
+echo "evaluation done after $(( $(date +%s) - T0 )) s"
+for name in approach3 hybrid; do echo "== train $name"; tail -c 1200 "$OUT/train_$name.log"; done
+for f in "$R"/logs/*.log; do echo "== $f"; tail -n 2 "$f" | cut -c1-300; done
