@@ -337,7 +337,7 @@ def _write_report(out: str, rows: list, sections: list, sweeps: dict) -> str:
     """table.json, table.md and index.html in out; sweeps maps a kind to its figure's path
     relative to out. Returns the markdown table."""
     _write_json(os.path.join(out, "table.json"), rows)
-    lines = ["| scenario | agent | episodes | success | 95% CI | falls (main reason) "
+    lines = ["| scenario | agent | episodes | success | 95% CI | failed (main reason; an episode can end for two) "
              "| footstep dev. mean / max (m) | CoM vel. err. (m/s) | interventions / episode | device |",
              "|---|---|---:|---:|---|---|---|---:|---:|---|"]
     for m in rows:
@@ -346,7 +346,7 @@ def _write_report(out: str, rows: list, sections: list, sweeps: dict) -> str:
         lo, hi = m["success_rate_ci95"]
         agent = m["agent"] + (" (residual-gated)" if m.get("residual_gate") else "")
         lines.append(f"| {m['scenario']} | {agent} | {m['episodes']} | {100 * m['success_rate']:.1f}% "
-                     f"| {100 * lo:.1f}-{100 * hi:.1f}% | {sum(falls.values())} ({main}) "
+                     f"| {100 * lo:.1f}-{100 * hi:.1f}% | {m['episodes'] - m['successes']} ({main}) "
                      f"| {m['footstep_deviation_m']['mean']:.3f} / {m['footstep_deviation_m']['max']:.3f} "
                      f"| {m['com_velocity_error_mps']['mean']:.3f} | {m['interventions_per_episode']:.1f} "
                      f"| {m.get('device', '-')} |")

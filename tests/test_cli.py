@@ -83,7 +83,7 @@ def test_eval_commands_reject_bad_input_before_compiling(tmp_path):
 def _metrics(scenario, agent, successes, gated=False):
     n = 4
     return {"scenario": scenario, "agent": agent, "residual_gate": gated, "episodes": n,
-            "success_rate": successes / n, "success_rate_ci95": [0.1, 0.9],
+            "successes": successes, "success_rate": successes / n, "success_rate_ci95": [0.1, 0.9],
             "falls_by_reason": {"mpc_infeasible": n - successes, "fall": 0},
             "footstep_deviation_m": {"mean": 0.01, "max": 0.02},
             "com_velocity_error_mps": {"mean": 0.03}, "interventions_per_episode": 1.5,
