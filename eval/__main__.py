@@ -304,16 +304,20 @@ def _collect_report(out: str):
         raise ValueError(f"--collect: {out!r} is not a folder")
     order = {name: i for i, name in enumerate(SCENARIOS)}
     found, sweep_lists = [], {"slope": {}, "push": {}}
+    out = os.path.normpath(out)
     for root, _, files in sorted(os.walk(out)):
         rel = os.path.relpath(root, out)
         if "metrics.json" in files:
             with open(os.path.join(root, "metrics.json")) as f:
                 found.append((rel, json.load(f)))
         for kind in sweep_lists:
-            if f"sweep_{kind}.json" in files:
+            # out's own sweep_<kind>.json is this function's merged output: never an input
+            if root != out and f"sweep_{kind}.json" in files:
                 with open(os.path.join(root, f"sweep_{kind}.json")) as f:
                     for sw in json.load(f):  # one entry per agent; the first found wins
                         sweep_lists[kind].setdefault(sw["agent"], sw)
+    if not found:
+        raise ValueError(f"--collect: no metrics.json under {out!r}")
     sweeps = {}
     for kind, by_agent in sweep_lists.items():
         if not by_agent:
@@ -324,10 +328,9 @@ def _collect_report(out: str):
         _write_json(os.path.join(out, f"sweep_{kind}.json"), merged)
         per_point = sorted({sw["episodes_per_point"] for sw in merged})
         plots.plot_sweep_polygon(os.path.join(out, f"sweep_{kind}.png"), merged,
-                                 title=f"maximum {kind}, {'/'.join(map(str, per_point))} episodes per point")
+                                 title=f"maximum {kind}, {'/'.join(map(str, per_point))} "
+                                       "episodes per point")
         sweeps[kind] = f"sweep_{kind}.png"
-    if not found:
-        raise ValueError(f"--collect: no metrics.json under {out!r}")
     found.sort(key=lambda t: (order.get(t[1].get("scenario"), len(order)), t[1].get("residual_gate", False),
                               t[1].get("agent", ""), t[0]))
     return [m for _, m in found], found, sweeps
@@ -337,7 +340,8 @@ def _write_report(out: str, rows: list, sections: list, sweeps: dict) -> str:
     """table.json, table.md and index.html in out; sweeps maps a kind to its figure's path
     relative to out. Returns the markdown table."""
     _write_json(os.path.join(out, "table.json"), rows)
-    lines = ["| scenario | agent | episodes | success | 95% CI | failed (main reason; an episode can end for two) "
+    lines = ["| scenario | agent | episodes | success | 95% CI "
+             "| failed (main reason; an episode can end for two) "
              "| footstep dev. mean / max (m) | CoM vel. err. (m/s) | interventions / episode | device |",
              "|---|---|---:|---:|---|---|---|---:|---:|---|"]
     for m in rows:

@@ -104,13 +104,13 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be in (0, 1], got {getattr(self, name)!r}")
         if self.entropy_cost < 0:
             raise ValueError(f"TrainConfig.entropy_cost must be >= 0, got {self.entropy_cost!r}")
-        if self.training_metrics_steps is not None and (
-                not isinstance(self.training_metrics_steps, int) or self.training_metrics_steps < 1):
+        every = self.training_metrics_steps
+        if every is not None and (not isinstance(every, int) or isinstance(every, bool) or every < 1):
             raise ValueError(f"TrainConfig.training_metrics_steps must be None or an int >= 1, "
                              f"got {self.training_metrics_steps!r}")
         budget = self.max_train_s
-        if budget is not None and not (isinstance(budget, (int, float)) and math.isfinite(budget)
-                                       and budget > 0):
+        if budget is not None and (isinstance(budget, bool) or not (
+                isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0)):
             raise ValueError(f"TrainConfig.max_train_s must be None or a finite number > 0 (seconds), "
                              f"got {self.max_train_s!r}")
         for name in ("num_updates_per_batch", "unroll_length", "num_evals"):
@@ -267,7 +267,9 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     t0 = time.time()
     try:
         make_policy, params, _ = _run_ppo(cfg, env, env_cfg, remaining, restore, offset, logger, save_params)
-        trained, stopped_by_budget = remaining, False
+        # brax rounds the run up to whole training epochs: the last checkpoint's step is
+        # what was trained (>= remaining)
+        trained, stopped_by_budget = newest.get("step", remaining), False
     except TimeBudgetReached:
         make_policy, params = newest["make_policy"], newest["params"]
         # at the last evaluation brax has trained everything already: not cut short

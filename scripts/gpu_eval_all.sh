@@ -3,11 +3,12 @@
 # residual-gated agents, and both sweeps, as parallel processes on one GPU (compiles are
 # CPU-bound: one process per scenario compiles them side by side). Results land in
 # $OUT/report; `python -m eval report --collect --out <that folder>` builds the table and index.
-# Usage: scripts/gpu_eval_all.sh [runs_dir] [episodes] [sweep_episodes]
+# Usage: scripts/gpu_eval_all.sh [runs_dir] [episodes] [sweep_episodes] [limit_s]
 set -u
 RUNS=${1:-/tmp/runs}
 EPISODES=${2:-256}
 SWEEP=${3:-16}
+LIMIT=${4:-560}  # every process is cut here, so the call returns inside its limit
 OUT=${OUT:-/tmp/out}
 R="$OUT/report"
 mkdir -p "$R/logs"
@@ -17,18 +18,18 @@ A3=$RUNS/approach3
 HY=$RUNS/hybrid
 nvidia-smi --query-gpu=name --format=csv,noheader | tee "$R/gpu.txt"
 for s in sim1 sim2 sim3 sim4 sim5_pushes sim5_slope; do
-  python3 -m eval report --runs "$A3" "$HY" --scenarios $s --episodes "$EPISODES" --sweep-episodes 0 \
+  timeout -k 5 "$LIMIT" python3 -m eval report --runs "$A3" "$HY" --scenarios $s --episodes "$EPISODES" --sweep-episodes 0 \
     --out "$R/$s" > "$R/logs/$s.log" 2>&1 &
 done
 for s in sim1 sim3; do
   for run in approach3 hybrid; do
-    python3 -m eval scenario --checkpoint "$RUNS/$run" --scenario $s --episodes "$EPISODES" --residual-gate \
+    timeout -k 5 "$LIMIT" python3 -m eval scenario --checkpoint "$RUNS/$run" --scenario $s --episodes "$EPISODES" --residual-gate \
       --out "$R/gated/${s}_$run" > "$R/logs/gated_${s}_$run.log" 2>&1 &
   done
 done
-python3 -m eval sweep-slope --nominal --checkpoint "$A3" --checkpoint "$HY" --episodes "$SWEEP" \
+timeout -k 5 "$LIMIT" python3 -m eval sweep-slope --nominal --checkpoint "$A3" --checkpoint "$HY" --episodes "$SWEEP" \
   --angles 0:8:1 --out "$R/sweep_slope" > "$R/logs/sweep_slope.log" 2>&1 &
-python3 -m eval sweep-push --nominal --checkpoint "$A3" --checkpoint "$HY" --episodes "$SWEEP" \
+timeout -k 5 "$LIMIT" python3 -m eval sweep-push --nominal --checkpoint "$A3" --checkpoint "$HY" --episodes "$SWEEP" \
   --forces 0:300:25 --out "$R/sweep_push" > "$R/logs/sweep_push.log" 2>&1 &
 wait
 for f in "$R"/logs/*.log; do echo "== $f"; tail -n 3 "$f"; done

@@ -21,8 +21,12 @@ left() { echo $((DEADLINE - ($(date +%s) - T0))); }
 mkdir -p "$OUT/runs" "$OUT/report/logs"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+# the budget is checked at evaluations, so a run stops up to one interval (~1.3M steps)
+# past it; the hard cap leaves the evaluations at least 120 s of the deadline
+CAP=$((BUDGET + 90))
+[ $CAP -gt $((DEADLINE - 120)) ] && CAP=$((DEADLINE - 120))
 for name in approach3 hybrid; do
-  XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 timeout $((BUDGET + 90)) python3 -m train --preset $name \
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 timeout -k 10 $CAP python3 -m train --preset $name \
     --out "$OUT/runs/$name" --num-envs 4096 --timesteps 10000000 \
     --set "max_train_s=$BUDGET" --set num_evals=10 --set num_eval_envs=256 --set max_agent_steps=320 \
     --set "start_level=$LEVEL" --set experience_failed=0 --set training_metrics_steps=500000 \
@@ -30,25 +34,28 @@ for name in approach3 hybrid; do
 done
 wait
 echo "training done after $(( $(date +%s) - T0 )) s"
-rm -rf /tmp/runs && cp -r "$OUT/runs" /tmp/runs
+[ "$OUT/runs" != /tmp/runs ] && rm -rf /tmp/runs && cp -r "$OUT/runs" /tmp/runs
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # the evaluation processes share the card
 R="$OUT/report"
 T=$(left)
+if [ "$T" -le 30 ]; then  # timeout 0 would mean no limit at all
+  echo "no time left for the evaluations ($T s)"; SCENARIOS=""; GATED=""; SWEEPS=0; T=1
+fi
 for run in approach3 hybrid; do
   ck="$OUT/runs/$run"
   [ -d "$ck/checkpoints" ] || continue
   for s in $SCENARIOS; do
-    timeout "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
+    timeout -k 5 "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
       --out "$R/$s/${s}_$run" > "$R/logs/${s}_$run.log" 2>&1 &
   done
   for s in $GATED; do
-    timeout "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
+    timeout -k 5 "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
       --residual-gate --out "$R/gated/${s}_$run" > "$R/logs/gated_${s}_$run.log" 2>&1 &
   done
   if [ "$SWEEPS" = 1 ]; then
-    timeout "$T" python3 -m eval sweep-slope --checkpoint "$ck" --episodes 16 --angles 0:8:1 \
+    timeout -k 5 "$T" python3 -m eval sweep-slope --checkpoint "$ck" --episodes 16 --angles 0:8:1 \
       --out "$R/sweep_slope_$run" > "$R/logs/sweep_slope_$run.log" 2>&1 &
-    timeout "$T" python3 -m eval sweep-push --checkpoint "$ck" --episodes 16 --forces 0:300:25 \
+    timeout -k 5 "$T" python3 -m eval sweep-push --checkpoint "$ck" --episodes 16 --forces 0:300:25 \
       --out "$R/sweep_push_$run" > "$R/logs/sweep_push_$run.log" 2>&1 &
   fi
 done

@@ -17,11 +17,11 @@ common=(--num-envs 4096 --timesteps 10000000
         --set max_agent_steps=320 --set "start_level=$LEVEL" --set experience_failed=0
         --set training_metrics_steps=500000)
 for name in approach3 hybrid; do
-  timeout $((BUDGET + 100)) python3 -m train --preset $name --out "$OUT/runs/$name" "${common[@]}" \
+  timeout -k 10 $((BUDGET + 100)) python3 -m train --preset $name --out "$OUT/runs/$name" "${common[@]}" \
     > "$OUT/train_$name.log" 2>&1 &
 done
 wait
-rm -rf /tmp/runs && cp -r "$OUT/runs" /tmp/runs
+[ "$OUT/runs" != /tmp/runs ] && rm -rf /tmp/runs && cp -r "$OUT/runs" /tmp/runs
 for name in approach3 hybrid; do
   echo "== $name"; tail -c 1500 "$OUT/train_$name.log"
 done

@@ -121,9 +121,13 @@ def test_report_collect_rebuilds_table_and_index_from_parallel_results(tmp_path)
     merged = json.loads((tmp_path / "sweep_slope.json").read_text())
     assert [sw["agent"] for sw in merged] == ["nominal", "approach3@9"]
     assert (tmp_path / "sweep_slope.png").stat().st_size > 1000
-    # collecting again finds its own merged file too and changes nothing
+    # collecting again reads the per-agent files, not its own merged output: a re-run
+    # sweep shows up
+    (tmp_path / "sweep_slope_nom" / "sweep_slope.json").write_text(json.dumps([sweep("nominal", 1.5)]))
     assert _run("report", "--collect", "--out", str(tmp_path)).returncode == 0
-    assert json.loads((tmp_path / "sweep_slope.json").read_text()) == merged
+    again = json.loads((tmp_path / "sweep_slope.json").read_text())
+    assert [sw["agent"] for sw in again] == ["nominal", "approach3@9"]
+    assert again[0]["limits"]["+X"]["all"] == 1.5 and again[1] == merged[1]
     empty = tmp_path / "empty"
     empty.mkdir()
     out = _run("report", "--collect", "--out", str(empty))

@@ -113,7 +113,7 @@ def test_time_budget_stops_cleanly_at_an_evaluation(tmp_path):
     run = str(tmp_path / "budget")
     _, params, summary = training.train(_cfg("approach3", 400, max_train_s=1e-3), run, progress=False)
     assert summary["stopped_by_time_budget"] is True
-    # num_evals=3 over 400 steps: the first evaluation after step 0 is at a third of the run
+    # num_evals=3 over 400 steps: the first evaluation after step 0 is at half the run
     assert 0 < summary["trained_steps"] < 400 and summary["final_step"] == summary["trained_steps"]
     ckpts = sorted(int(c) for c in os.listdir(os.path.join(run, "checkpoints")))
     assert ckpts[-1] == summary["trained_steps"]
@@ -124,5 +124,7 @@ def test_time_budget_stops_cleanly_at_an_evaluation(tmp_path):
 def test_bad_time_budget_is_rejected():
     with pytest.raises(ValueError, match="max_train_s"):
         training.TrainConfig(max_train_s=-5)
+    with pytest.raises(ValueError, match="max_train_s"):
+        training.TrainConfig(max_train_s=True)
     with pytest.raises(ValueError, match="training_metrics_steps"):
         training.TrainConfig(training_metrics_steps=0)
