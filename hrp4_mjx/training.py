@@ -233,6 +233,7 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     cfg = cfg.resolved()
     cfg.check_batch(jax.local_device_count())
     env_cfg = cfg.env_config()
+    run_dir = os.path.abspath(run_dir)  # orbax saves and restores only absolute paths
     os.makedirs(run_dir, exist_ok=True)
     config_path = os.path.join(run_dir, "config.json")
     resolved = {"train": dataclasses.asdict(cfg), "env": dataclasses.asdict(env_cfg)}
@@ -355,6 +356,7 @@ def load_networks(run_dir: str):
     rebuilt from the run's config.json with the same factory, and the parameters
     (normalizer, policy, value) are restored with orbax through brax's `checkpoint.load`.
     """
+    run_dir = os.path.abspath(run_dir)  # orbax restores only from absolute paths
     found = latest_checkpoint(run_dir)
     if found is None:
         raise ValueError(f"no checkpoint under {run_dir}/checkpoints")

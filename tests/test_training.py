@@ -51,9 +51,11 @@ def test_run_folder_and_checkpoints(standard_run):
     assert "episode/sps" in summary["final_training_episodes"]
 
 
-def test_restored_policy_acts_like_the_trained_one(standard_run):
+def test_restored_policy_acts_like_the_trained_one(standard_run, monkeypatch):
     run, make_policy, params, _ = standard_run
-    policy, restored = training.load_policy(run, deterministic=True)
+    # a relative run folder works too (orbax itself restores only absolute paths)
+    monkeypatch.chdir(os.path.dirname(run))
+    policy, restored = training.load_policy(os.path.basename(run), deterministic=True)
     trained = make_policy(params, deterministic=True)
     obs = jax.random.normal(jax.random.PRNGKey(0), (5, 27))
     a1, _ = trained(obs, jax.random.PRNGKey(1))

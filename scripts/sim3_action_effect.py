@@ -1,0 +1,79 @@
+"""Can ANY footstep displacement change how a Sim 3 episode ends? (CPU, a few minutes.)
+
+Runs the same `sim3` episodes (same seeds: same pushes) under policies that act very
+differently: none (nominal), the largest displacement towards +y / -y / +x / -x at every
+agent step, and uniformly random actions. If the episodes end at the same agent step for
+the same reason whatever the policy, the outcome is decided before any action can reach
+the IS-MPC's preview. Why that would be: the plan's first step is an initial double
+support of 2 (ss + ds) ticks, and the preview is `horizon` ticks, so the first footstep an
+action can move enters the QP only at tick 2 (ss + ds) - horizon.
+
+Usage: python scripts/sim3_action_effect.py [episodes] [out.json] [ss,ds,horizon]
+The third argument replaces the controller's step timing and preview (DESIGN: 70,30,100;
+the seed code: 40,30,150) for this experiment only.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import jax
+import jax.numpy as jnp
+
+from hrp4_mjx import controller, evaluate
+
+
+def constant_agent(base: evaluate.Agent, name: str, action) -> evaluate.Agent:
+    a = jnp.asarray(action, jnp.float32)
+    return evaluate.Agent(name=name, env_cfg=base.env_cfg,
+                          act=lambda obs, key: jnp.broadcast_to(a, obs.shape[:-1] + a.shape))
+
+
+def random_agent(base: evaluate.Agent) -> evaluate.Agent:
+    return evaluate.Agent(name="random", env_cfg=base.env_cfg,
+                          act=lambda obs, key: jax.random.uniform(key, obs.shape[:-1] + (3,), minval=-1.0,
+                                                                  maxval=1.0))
+
+
+def use_timing(ss: int, ds: int, horizon: int) -> None:
+    """Every controller built from here on uses this step timing and preview."""
+    base = controller.default_controller_config
+
+    def patched(robot, **overrides):
+        return base(robot, **{"ss_ticks": ss, "ds_ticks": ds, "horizon": horizon, **overrides})
+    controller.default_controller_config = patched
+
+
+def main(episodes: int = 64, out: str = "docs/eval/sim3_action_effect.json", timing: str = "") -> None:
+    if timing:
+        use_timing(*(int(v) for v in timing.split(",")))
+    nominal = evaluate.nominal_agent("approach3")
+    agents = [nominal] + [constant_agent(nominal, n, a) for n, a in
+                          (("max +y", (0, 1, 0)), ("max -y", (0, -1, 0)), ("max +x", (1, 0, 0)),
+                           ("max -x", (-1, 0, 0)))] + [random_agent(nominal)]
+    from hrp4_mjx.robot import load_robot
+
+    ccfg = controller.default_controller_config(load_robot())
+    first_ds = 2 * (ccfg.ss_ticks + ccfg.ds_ticks)
+    result = {"episodes": episodes, "ss_ticks": ccfg.ss_ticks, "ds_ticks": ccfg.ds_ticks,
+              "horizon_ticks": ccfg.horizon, "initial_double_support_ticks": first_ds,
+              "first_movable_footstep_enters_preview_at_tick": first_ds - ccfg.horizon,
+              "ticks_per_agent_step": nominal.env_cfg.ticks_per_step, "policies": {}}
+    steps0 = None
+    for agent in agents:
+        metrics, res = evaluate.run_scenario(agent, "sim3", episodes, seed=0, record=0)
+        steps = res["steps"].astype(int)
+        steps0 = steps if steps0 is None else steps0
+        result["policies"][agent.name] = {
+            "success_rate": metrics["success_rate"], "falls_by_reason": metrics["falls_by_reason"],
+            "agent_steps_mean": float(steps.mean()), "agent_steps_max": int(steps.max()),
+            "episodes_ending_at_the_same_step_as_nominal": int((steps == steps0).sum()),
+            "interventions_per_episode": metrics["interventions_per_episode"]}
+        print(agent.name, json.dumps(result["policies"][agent.name]), flush=True)
+    with open(out, "w") as f:
+        json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    main(*(int(sys.argv[1]),) if len(sys.argv) > 1 else (), *sys.argv[2:4])
