@@ -148,6 +148,15 @@ def _write_json(path, obj):
         json.dump(obj, f, indent=2)
 
 
+def _save_sweeps(out: str, kind: str, sweeps: list, title: str) -> str:
+    """sweep_<kind>.json and its polygon plot sweep_<kind>.png in out; returns the plot's name."""
+    from eval import plots
+
+    _write_json(os.path.join(out, f"sweep_{kind}.json"), sweeps)
+    plots.plot_sweep_polygon(os.path.join(out, f"sweep_{kind}.png"), sweeps, title=title)
+    return f"sweep_{kind}.png"
+
+
 def scenario_outputs(agent, scenario, episodes, out, seed=0, residual_gate=False, record=1):
     """Runs a scenario and writes metrics.json + the report's plots into `out`."""
     from eval import plots
@@ -175,7 +184,6 @@ def cmd_scenario(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from eval import plots
     from hrp4_mjx import evaluate
 
     agents = [_agent(c) for c in (args.checkpoint or [None])]
@@ -193,9 +201,8 @@ def cmd_sweep(args) -> int:
                                      seed=args.seed, log=_log)
         sweeps.append(sw)
     kind = "slope" if args.command == "sweep-slope" else "push"
-    _write_json(os.path.join(args.out, f"sweep_{kind}.json"), sweeps)
-    plots.plot_sweep_polygon(os.path.join(args.out, f"sweep_{kind}.png"), sweeps,
-                             title=f"maximum {kind} ({args.episodes} episodes per point, plan {args.plan})")
+    _save_sweeps(args.out, kind, sweeps,
+                 f"maximum {kind} ({args.episodes} episodes per point, plan {args.plan})")
     print(json.dumps([{k: sw[k] for k in ("agent", "limits")} for sw in sweeps], indent=2))
     return 0
 
@@ -262,7 +269,6 @@ def cmd_report(args) -> int:
         table = _write_report(args.out, rows, sections, sweeps)
         print(table)
         return 0
-    from eval import plots
     from hrp4_mjx import evaluate
 
     agents = [evaluate.nominal_agent()] + [_agent(r) for r in args.runs]
@@ -287,10 +293,9 @@ def cmd_report(args) -> int:
                     sw = evaluate.sweep_push(agent, args.forces, args.sweep_episodes, seed=args.seed,
                                              log=_log)
                 sweeps[kind].append(sw)
-            _write_json(os.path.join(args.out, f"sweep_{kind}.json"), sweeps[kind])
-            plots.plot_sweep_polygon(os.path.join(args.out, f"sweep_{kind}.png"), sweeps[kind],
-                                     title=f"maximum {kind}, {args.sweep_episodes} episodes per point")
-        sweeps = {kind: f"sweep_{kind}.png" for kind in sweeps}
+        sweeps = {kind: _save_sweeps(args.out, kind, sweeps[kind],
+                                     f"maximum {kind}, {args.sweep_episodes} episodes per point")
+                  for kind in sweeps}
     print(_write_report(args.out, rows, sections, sweeps))
     return 0
 
@@ -322,15 +327,9 @@ def _collect_report(out: str):
     for kind, by_agent in sweep_lists.items():
         if not by_agent:
             continue
-        from eval import plots
-
         merged = sorted(by_agent.values(), key=lambda sw: (sw["agent"] != "nominal", sw["agent"]))
-        _write_json(os.path.join(out, f"sweep_{kind}.json"), merged)
-        per_point = sorted({sw["episodes_per_point"] for sw in merged})
-        plots.plot_sweep_polygon(os.path.join(out, f"sweep_{kind}.png"), merged,
-                                 title=f"maximum {kind}, {'/'.join(map(str, per_point))} "
-                                       "episodes per point")
-        sweeps[kind] = f"sweep_{kind}.png"
+        per_point = "/".join(str(n) for n in sorted({sw["episodes_per_point"] for sw in merged}))
+        sweeps[kind] = _save_sweeps(out, kind, merged, f"maximum {kind}, {per_point} episodes per point")
     found.sort(key=lambda t: (order.get(t[1].get("scenario"), len(order)), t[1].get("residual_gate", False),
                               t[1].get("agent", ""), t[0]))
     return [m for _, m in found], found, sweeps

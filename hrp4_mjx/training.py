@@ -268,14 +268,13 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     t0 = time.time()
     try:
         make_policy, params, _ = _run_ppo(cfg, env, env_cfg, remaining, restore, offset, logger, save_params)
-        # brax rounds the run up to whole training epochs: the last checkpoint's step is
-        # what was trained (>= remaining)
-        trained, stopped_by_budget = newest.get("step", remaining), False
     except TimeBudgetReached:
         make_policy, params = newest["make_policy"], newest["params"]
-        # at the last evaluation brax has trained everything already: not cut short
-        trained = newest["step"]
-        stopped_by_budget = trained < remaining
+    # what was trained is the newest checkpoint's step: brax rounds the run up to whole
+    # training epochs (>= remaining), and a budget hit at the last evaluation has trained
+    # everything already (not cut short)
+    trained = newest["step"]
+    stopped_by_budget = trained < remaining
     wall = time.time() - t0
     last = logger.rows[-1] if logger.rows else {}
     summary = {

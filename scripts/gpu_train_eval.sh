@@ -7,9 +7,10 @@
 # controller's tables come from the CPU; `python -m eval report --collect` merges).
 # Usage: scripts/gpu_train_eval.sh [train_budget_s] [start_level] [deadline_s] [episodes]
 # Env: SCENARIOS (default "sim3 sim1"), GATED (residual-gated, default "sim3 sim1"), SWEEPS=1.
+# Training only: SCENARIOS= GATED= scripts/gpu_train_eval.sh ...
 set -u
-SCENARIOS=${SCENARIOS:-sim3 sim1}
-GATED=${GATED:-sim3 sim1}
+SCENARIOS=${SCENARIOS-sim3 sim1}
+GATED=${GATED-sim3 sim1}
 SWEEPS=${SWEEPS:-0}
 BUDGET=${1:-400}
 LEVEL=${2:-50}

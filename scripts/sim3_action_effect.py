@@ -3,10 +3,12 @@
 Runs the same `sim3` episodes (same seeds: same pushes) under policies that act very
 differently: none (nominal), the largest displacement towards +y / -y / +x / -x at every
 agent step, and uniformly random actions. If the episodes end at the same agent step for
-the same reason whatever the policy, the outcome is decided before any action can reach
-the IS-MPC's preview. Why that would be: the plan's first step is an initial double
-support of 2 (ss + ds) ticks, and the preview is `horizon` ticks, so the first footstep an
-action can move enters the QP only at tick 2 (ss + ds) - horizon.
+the same reason whatever the policy, no footstep policy can change the outcome. The
+record also gives the tick at which the first footstep an action can move enters the
+IS-MPC's preview (2 (ss + ds) - horizon: the plan's first step is an initial double
+support of 2 (ss + ds) ticks), the explanation this experiment tests; with the seed
+code's timing that tick is below 0 and the outcome is still unchanged
+(docs/sim3_learnability.md).
 
 Usage: python scripts/sim3_action_effect.py [episodes] [out.json] [ss,ds,horizon]
 The third argument replaces the controller's step timing and preview (DESIGN: 70,30,100;
@@ -22,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from hrp4_mjx import controller, evaluate
+from hrp4_mjx.robot import load_robot
 
 
 def constant_agent(base: evaluate.Agent, name: str, action) -> evaluate.Agent:
@@ -52,8 +55,6 @@ def main(episodes: int = 64, out: str = "docs/eval/sim3_action_effect.json", tim
     agents = [nominal] + [constant_agent(nominal, n, a) for n, a in
                           (("max +y", (0, 1, 0)), ("max -y", (0, -1, 0)), ("max +x", (1, 0, 0)),
                            ("max -x", (-1, 0, 0)))] + [random_agent(nominal)]
-    from hrp4_mjx.robot import load_robot
-
     ccfg = controller.default_controller_config(load_robot())
     first_ds = 2 * (ccfg.ss_ticks + ccfg.ds_ticks)
     result = {"episodes": episodes, "ss_ticks": ccfg.ss_ticks, "ds_ticks": ccfg.ds_ticks,
