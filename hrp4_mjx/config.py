@@ -24,6 +24,11 @@ class ControllerConfig:
     step_height: float = 0.02  # m
     ss_ticks: int = 70  # single-support duration
     ds_ticks: int = 30  # double-support duration
+    # Initial double support (plan step 0) before the first swing. None: 2 (ss + ds), the
+    # reference planner's. A footstep's effect on the IS-MPC stability constraint decays as
+    # exp(-eta t) with the time t until the ZMP reaches it, so the first footstep an agent
+    # can move matters only once this phase is nearly over (docs/sim3_learnability.md).
+    initial_ds_ticks: int | None = None
     dt_s: float = 0.01  # control tick = physics step
     horizon: int = 100  # IS-MPC preview N (ticks)
     mu: float = 0.5  # friction coefficient used by the ID QP
@@ -82,6 +87,13 @@ class ControllerConfig:
         """LIP natural frequency sqrt(g/h), 1/s."""
         return math.sqrt(self.g / self.h)
 
+    @property
+    def first_step_ticks(self) -> int:
+        """Length of the initial double support (plan step 0), ticks."""
+        if self.initial_ds_ticks is None:
+            return 2 * (self.ss_ticks + self.ds_ticks)
+        return self.initial_ds_ticks
+
     def __post_init__(self):
         positive = dict(g=self.g, h=self.h, foot_size=self.foot_size, dt_s=self.dt_s,
                         mu=self.mu, mpc_admm_rho=self.mpc_admm_rho,
@@ -97,6 +109,10 @@ class ControllerConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"ControllerConfig.{name} must be an int >= 1, got {value!r}")
+        if self.initial_ds_ticks is not None and not (
+                isinstance(self.initial_ds_ticks, int) and self.initial_ds_ticks >= 1):
+            raise ValueError("ControllerConfig.initial_ds_ticks must be None or an int >= 1, "
+                             f"got {self.initial_ds_ticks!r}")
         if not 0.0 < self.mpc_admm_alpha < 2.0:
             raise ValueError(
                 f"ControllerConfig.mpc_admm_alpha must be in (0, 2), got {self.mpc_admm_alpha!r}")

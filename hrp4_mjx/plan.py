@@ -5,7 +5,8 @@ A plan is ``S = cfg.plan_capacity`` footstep slots (static) of which the first
 ``j`` stands on. Conventions mirror the reference IS-MPC footstep planner:
 
 * the unicycle starts at the midpoint of the initial feet (x, y), yaw = their mean;
-* step 0 is an initial double support of ``2 * (ss + ds)`` ticks (``ss = 0``) in which
+* step 0 is an initial double support of ``cfg.first_step_ticks`` ticks (``ss = 0``;
+  default ``2 * (ss + ds)``, the reference's) in which
   both feet stay at their *initial* poses; its "support foot" is the first swing foot
   (right by default), so the right foot swings first, from footstep 0 to footstep 2;
 * the unicycle moves only from step 2 on: for ``j > 1`` it is integrated over the
@@ -69,7 +70,7 @@ class Plan:
         Yaw is the unwrapped unicycle heading (continuous from step to step).
       support_left: (S,) bool, True if the support foot of step j is the left foot.
       ss_ticks: (S,) int32 single-support ticks of step j (0 for step 0 and for j >= n-1).
-      ds_ticks: (S,) int32 double-support ticks of step j (2*(ss+ds) for step 0,
+      ds_ticks: (S,) int32 double-support ticks of step j (cfg.first_step_ticks for step 0,
         ``OPEN_ENDED_TICKS`` for j >= n-1).
       start_tick: (S,) int32 first tick of step j (j >= n-1: the last step's start).
       num_steps: () int32 number of real footsteps n (1 <= n <= S).
@@ -170,7 +171,7 @@ def make_plan(vrefs, num_steps, init_left, init_right, cfg: ControllerConfig) ->
     # Timing. Steps >= n-1 are the open-ended final double support (and its copies).
     last = j >= n - 1
     ss = jnp.where((j == 0) | last, 0, cfg.ss_ticks).astype(jnp.int32)
-    ds = jnp.where(j == 0, 2 * (cfg.ss_ticks + cfg.ds_ticks), cfg.ds_ticks)
+    ds = jnp.where(j == 0, cfg.first_step_ticks, cfg.ds_ticks)
     ds = jnp.where(last, OPEN_ENDED_TICKS, ds).astype(jnp.int32)
     length = jnp.where(last, 0, ss + ds)  # so every slot >= n-1 starts where n-1 does
     start = (jnp.cumsum(length) - length).astype(jnp.int32)

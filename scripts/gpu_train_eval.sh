@@ -6,14 +6,18 @@
 # returns within its limit. Results: $OUT/runs/<preset>, $OUT/report/... (the nominal
 # controller's tables come from the CPU; `python -m eval report --collect` merges).
 # Usage: scripts/gpu_train_eval.sh [train_budget_s] [start_level] [deadline_s] [episodes]
-# Env: SCENARIOS (default "sim3 sim1"), GATED (residual-gated, default "sim3 sim1"), SWEEPS=1.
+# Env: SCENARIOS (default "sim3 sim1"), GATED (residual-gated, default "sim3 sim1"), SWEEPS=1,
+#   EXP_FAILED (curriculum experience per failed episode; default: the config's -1, so the
+#   level falls to where the agent completes plans; 0 keeps it at start_level or above).
 # Training only: SCENARIOS= GATED= scripts/gpu_train_eval.sh ...
 set -u
 SCENARIOS=${SCENARIOS-sim3 sim1}
 GATED=${GATED-sim3 sim1}
 SWEEPS=${SWEEPS:-0}
+EXTRA=()
+[ -n "${EXP_FAILED:-}" ] && EXTRA=(--set "experience_failed=$EXP_FAILED")
 BUDGET=${1:-400}
-LEVEL=${2:-50}
+LEVEL=${2:-20}
 DEADLINE=${3:-570}
 EPISODES=${4:-256}
 OUT=${OUT:-/tmp/out}
@@ -30,7 +34,7 @@ for name in approach3 hybrid; do
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 timeout -k 10 $CAP python3 -m train --preset $name \
     --out "$OUT/runs/$name" --num-envs 4096 --timesteps 10000000 \
     --set "max_train_s=$BUDGET" --set num_evals=10 --set num_eval_envs=256 --set max_agent_steps=320 \
-    --set "start_level=$LEVEL" --set experience_failed=0 --set training_metrics_steps=500000 \
+    --set "start_level=$LEVEL" --set training_metrics_steps=500000 "${EXTRA[@]}" \
     > "$OUT/train_$name.log" 2>&1 &
 done
 wait

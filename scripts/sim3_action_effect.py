@@ -10,9 +10,12 @@ support of 2 (ss + ds) ticks), the explanation this experiment tests; with the s
 code's timing that tick is below 0 and the outcome is still unchanged
 (docs/sim3_learnability.md).
 
-Usage: python scripts/sim3_action_effect.py [episodes] [out.json] [ss,ds,horizon]
+Usage: python scripts/sim3_action_effect.py [episodes] [out.json] [ss,ds,horizon[,admm_iters[,initial_ds]]]
 The third argument replaces the controller's step timing and preview (DESIGN: 70,30,100;
-the seed code: 40,30,150) for this experiment only.
+the seed code: 40,30,150) for this experiment only; a longer preview needs more ADMM
+iterations (at 250 ticks the default 50 leave the first tick's dual residual above tolerance:
+report section 4.3 claims a 250-tick preview lets every approach finish Sim 3; 70,30,250,200
+tests it). initial_ds replaces the initial double support (default 2 (ss + ds)).
 """
 
 from __future__ import annotations
@@ -39,12 +42,15 @@ def random_agent(base: evaluate.Agent) -> evaluate.Agent:
                                                                   maxval=1.0))
 
 
-def use_timing(ss: int, ds: int, horizon: int) -> None:
+def use_timing(ss: int, ds: int, horizon: int, admm_iters: int | None = None,
+               initial_ds: int | None = None) -> None:
     """Every controller built from here on uses this step timing and preview."""
     base = controller.default_controller_config
+    extra = {} if admm_iters is None else {"mpc_admm_iters": admm_iters}
+    extra.update({} if initial_ds is None else {"initial_ds_ticks": initial_ds})
 
     def patched(robot, **overrides):
-        return base(robot, **{"ss_ticks": ss, "ds_ticks": ds, "horizon": horizon, **overrides})
+        return base(robot, **{"ss_ticks": ss, "ds_ticks": ds, "horizon": horizon, **extra, **overrides})
     controller.default_controller_config = patched
 
 
@@ -56,9 +62,9 @@ def main(episodes: int = 64, out: str = "docs/eval/sim3_action_effect.json", tim
                           (("max +y", (0, 1, 0)), ("max -y", (0, -1, 0)), ("max +x", (1, 0, 0)),
                            ("max -x", (-1, 0, 0)))] + [random_agent(nominal)]
     ccfg = controller.default_controller_config(load_robot())
-    first_ds = 2 * (ccfg.ss_ticks + ccfg.ds_ticks)
+    first_ds = ccfg.first_step_ticks
     result = {"episodes": episodes, "ss_ticks": ccfg.ss_ticks, "ds_ticks": ccfg.ds_ticks,
-              "horizon_ticks": ccfg.horizon, "initial_double_support_ticks": first_ds,
+              "horizon_ticks": ccfg.horizon, "mpc_admm_iters": ccfg.mpc_admm_iters, "initial_double_support_ticks": first_ds,
               "first_movable_footstep_enters_preview_at_tick": first_ds - ccfg.horizon,
               "ticks_per_agent_step": nominal.env_cfg.ticks_per_step, "policies": {}}
     steps0 = None

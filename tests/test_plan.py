@@ -1,6 +1,7 @@
 """Footstep plan: hand-computed timing/poses, a float64 per-tick oracle of the reference
 planner, validation, moving ZMP constraint, batching."""
 
+import dataclasses
 import math
 
 import jax
@@ -137,6 +138,24 @@ def test_straight_timing_hand_values():
         assert bool(tm.single_support) == single, tick
         assert float(tm.swing_remaining) == pytest.approx(rem, abs=1e-6), tick
         assert bool(tm.support_left) == left, tick
+
+
+def test_initial_double_support_override():
+    """initial_ds_ticks shortens only step 0: every later step starts that much earlier,
+    footstep poses are unchanged (the unicycle does not move in steps 0 and 1)."""
+    short = dataclasses.replace(CFG, initial_ds_ticks=30)
+    assert CFG.first_step_ticks == 200 and short.first_step_ticks == 30
+    ref, plan = build_plan("straight", LEFT0, RIGHT0, CFG), build_plan("straight", LEFT0, RIGHT0, short)
+    n = int(plan.num_steps)
+    np.testing.assert_array_equal(np.asarray(plan.ds_ticks)[:n - 1], [30] + [30] * (n - 2))
+    np.testing.assert_array_equal(np.asarray(plan.start_tick)[1:n], 30 + 100 * np.arange(n - 1))
+    np.testing.assert_array_equal(np.asarray(plan.start_tick), np.asarray(ref.start_tick) - 170 *
+                                  (np.arange(plan.start_tick.shape[0]) > 0))
+    np.testing.assert_allclose(np.asarray(plan.pose), np.asarray(ref.pose), atol=0, rtol=0)
+    assert int(step_timing_j(plan, 29).index) == 0 and bool(step_timing_j(plan, 30).single_support)
+    for bad in (0, -5, 2.5):
+        with pytest.raises(ValueError, match="initial_ds_ticks"):
+            dataclasses.replace(CFG, initial_ds_ticks=bad)
 
 
 def test_single_and_two_step_plans():
