@@ -60,6 +60,18 @@ def _rel_pose(ref, pose):
     return jnp.concatenate([xy, dyaw[None]])
 
 
+def terminal_reasons(cfg: EnvConfig, reasons: dict) -> dict:
+    """The reasons that end the episode this step, from every failure detected ({name: ()
+    bool}, keys = REASONS). A non-finite state hides the others (they are read from it);
+    with cfg.terminate_on_mpc_failure off the IS-MPC failures do not end it (the walk
+    goes on with the ADMM's best iterate until the physics ends it)."""
+    nonfinite = reasons["nonfinite"]
+    out = {k: v & ~nonfinite if k != "nonfinite" else v for k, v in reasons.items()}
+    if not cfg.terminate_on_mpc_failure:
+        out["mpc_inaccurate"] = out["mpc_max_iters"] = jnp.zeros_like(out["mpc_inaccurate"])
+    return out
+
+
 class HRP4Env(Env):
     """brax Env: obs (27,) [+6 for approach 4] x frame_stack; action (3,) [+xi] [+gate]."""
 
@@ -301,7 +313,7 @@ class HRP4Env(Env):
                             | (tinfo.torso_tilt > walk.FALL_TILT_RAD)),
             "nonfinite": nonfinite,
         }
-        reasons = {k: v & ~nonfinite if k != "nonfinite" else v for k, v in reasons.items()}
+        reasons = terminal_reasons(cfg, reasons)
         terminated = functools.reduce(jnp.logical_or, reasons.values())
         n = cs.plan.num_steps
         completed = (timing.index >= n - 3) & ~terminated

@@ -58,6 +58,11 @@ class EnvConfig:
     terminated_penalty: float = -300.0
     penalty_mpc_inaccurate: float = 1.0
     penalty_mpc_max_iters: float = 0.5
+    # True (DESIGN): an IS-MPC failure ends the episode. False: the controller keeps
+    # walking on the ADMM's best iterate (ZMP plan outside its box) and only the physics
+    # ends it (a fall, an infeasible ID, a collision); the MPC failure is then neither a
+    # termination nor penalised. For experiments on the failure definition.
+    terminate_on_mpc_failure: bool = True
     penalty_id_infeasible: float = 3.0
     penalty_feet_collision: float = 5.0
     penalty_fall: float = 1.0  # falls / non-finite state (not in eq. 7: counted as MPC failure)
@@ -110,6 +115,9 @@ def _validate(cfg: EnvConfig) -> None:
     def fail(name, why):
         raise ValueError(f"EnvConfig.{name} = {getattr(cfg, name)!r}: {why}")
 
+    for f in dataclasses.fields(cfg):
+        if f.type in ("bool", bool) and not isinstance(getattr(cfg, f.name), bool):
+            fail(f.name, "must be True or False")
     for name in ("ticks_per_step", "max_agent_steps", "frame_stack", "checkpoint_every",
                  "push_ticks", "level_up_experience", "max_level", "residual_window"):
         v = getattr(cfg, name)

@@ -10,12 +10,15 @@ support of 2 (ss + ds) ticks), the explanation this experiment tests; with the s
 code's timing that tick is below 0 and the outcome is still unchanged
 (docs/sim3_learnability.md).
 
-Usage: python scripts/sim3_action_effect.py [episodes] [out.json] [ss,ds,horizon[,admm_iters[,initial_ds]]]
+Usage: python scripts/sim3_action_effect.py [episodes] [out.json] [ss,ds,horizon[,admm_iters[,initial_ds]]] [keep-walking]
 The third argument replaces the controller's step timing and preview (DESIGN: 70,30,100;
 the seed code: 40,30,150) for this experiment only; a longer preview needs more ADMM
 iterations (at 250 ticks the default 50 leave the first tick's dual residual above tolerance:
 report section 4.3 claims a 250-tick preview lets every approach finish Sim 3; 70,30,250,200
-tests it). initial_ds replaces the initial double support (default 2 (ss + ds)).
+tests it). initial_ds replaces the initial double support (default 2 (ss + ds)). An empty
+timing keeps DESIGN's. keep-walking: an IS-MPC failure does not end the episode
+(EnvConfig.terminate_on_mpc_failure = False): the walk goes on with the ADMM's best
+iterate until the physics ends it (a fall, an infeasible ID, a collision) or the plan does.
 """
 
 from __future__ import annotations
@@ -54,7 +57,11 @@ def use_timing(ss: int, ds: int, horizon: int, admm_iters: int | None = None,
     controller.default_controller_config = patched
 
 
-def main(episodes: int = 64, out: str = "docs/eval/sim3_action_effect.json", timing: str = "") -> None:
+def main(episodes: int = 64, out: str = "docs/eval/sim3_action_effect.json", timing: str = "",
+         mode: str = "") -> None:
+    if mode not in ("", "keep-walking"):
+        raise ValueError(f"unknown mode {mode!r}; the only one is keep-walking")
+    overrides = {"terminate_on_mpc_failure": False} if mode == "keep-walking" else {}
     if timing:
         use_timing(*(int(v) for v in timing.split(",")))
     nominal = evaluate.nominal_agent("approach3")
@@ -66,10 +73,11 @@ def main(episodes: int = 64, out: str = "docs/eval/sim3_action_effect.json", tim
     result = {"episodes": episodes, "ss_ticks": ccfg.ss_ticks, "ds_ticks": ccfg.ds_ticks,
               "horizon_ticks": ccfg.horizon, "mpc_admm_iters": ccfg.mpc_admm_iters, "initial_double_support_ticks": first_ds,
               "first_movable_footstep_enters_preview_at_tick": first_ds - ccfg.horizon,
-              "ticks_per_agent_step": nominal.env_cfg.ticks_per_step, "policies": {}}
+              "ticks_per_agent_step": nominal.env_cfg.ticks_per_step,
+              "terminate_on_mpc_failure": not overrides, "policies": {}}
     steps0 = None
     for agent in agents:
-        metrics, res = evaluate.run_scenario(agent, "sim3", episodes, seed=0, record=0)
+        metrics, res = evaluate.run_scenario(agent, "sim3", episodes, seed=0, record=0, **overrides)
         steps = res["steps"].astype(int)
         steps0 = steps if steps0 is None else steps0
         result["policies"][agent.name] = {
@@ -83,4 +91,4 @@ def main(episodes: int = 64, out: str = "docs/eval/sim3_action_effect.json", tim
 
 
 if __name__ == "__main__":
-    main(*(int(sys.argv[1]),) if len(sys.argv) > 1 else (), *sys.argv[2:4])
+    main(*(int(sys.argv[1]),) if len(sys.argv) > 1 else (), *sys.argv[2:5])

@@ -12,7 +12,7 @@ import pytest
 from mujoco import mjx
 
 from hrp4_mjx import disturbances
-from hrp4_mjx.env import HRP4Env, wrap_for_training
+from hrp4_mjx.env import REASONS, HRP4Env, terminal_reasons, wrap_for_training
 from hrp4_mjx.env_config import make_env_config
 from hrp4_mjx.robot import SCENE_XML, load_robot
 
@@ -151,6 +151,24 @@ def test_config_rejects_bad_values():
         make_env_config(training_plans=("spot", "validation"))
     with pytest.raises(ValueError, match="unknown approach"):
         make_env_config("approach9")
+    with pytest.raises(ValueError, match="terminate_on_mpc_failure = 1: must be True or False"):
+        make_env_config(terminate_on_mpc_failure=1)
+
+
+@pytest.mark.parametrize("strict", [True, False])
+def test_terminal_reasons(strict):
+    """Hand cases: NaN hides the rest; MPC failures end the episode only when configured."""
+    cfg = make_env_config("approach3", terminate_on_mpc_failure=strict)
+
+    def case(**true):
+        return {r: jnp.asarray(r in true) for r in REASONS}
+    got = terminal_reasons(cfg, case(mpc_inaccurate=1, mpc_max_iters=1, fall=1))
+    assert {k for k, v in got.items() if bool(v)} == ({"mpc_inaccurate", "mpc_max_iters", "fall"} if strict
+                                                      else {"fall"})
+    got = terminal_reasons(cfg, case(mpc_inaccurate=1, id_infeasible=1, nonfinite=1))
+    assert {k for k, v in got.items() if bool(v)} == {"nonfinite"}
+    got = terminal_reasons(cfg, case(mpc_inaccurate=1))
+    assert any(bool(v) for v in got.values()) == strict
 
 
 def test_approach4_observation_carries_angular_momentum(tmp_path):
