@@ -14,6 +14,10 @@ set -u
 SCENARIOS=${SCENARIOS-sim3 sim1}
 GATED=${GATED-sim3 sim1}
 SWEEPS=${SWEEPS:-0}
+NUM_ENVS=${NUM_ENVS:-4096}
+TIMESTEPS=${TIMESTEPS:-10000000}
+EVAL_ENVS=${EVAL_ENVS:-256}
+SWEEP_EPISODES=${SWEEP_EPISODES:-16}
 EXTRA=()
 [ -n "${EXP_FAILED:-}" ] && EXTRA=(--set "experience_failed=$EXP_FAILED")
 BUDGET=${1:-400}
@@ -25,15 +29,15 @@ T0=$(date +%s)
 left() { echo $((DEADLINE - ($(date +%s) - T0))); }
 mkdir -p "$OUT/runs" "$OUT/report/logs"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null | tee "$OUT/gpu.txt"
 # the budget is checked at evaluations, so a run stops up to one interval (~1.3M steps)
 # past it; the hard cap leaves the evaluations at least 120 s of the deadline
 CAP=$((BUDGET + 90))
 [ $CAP -gt $((DEADLINE - 120)) ] && CAP=$((DEADLINE - 120))
 for name in approach3 hybrid; do
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 timeout -k 10 $CAP python3 -m train --preset $name \
-    --out "$OUT/runs/$name" --num-envs 4096 --timesteps 10000000 \
-    --set "max_train_s=$BUDGET" --set num_evals=10 --set num_eval_envs=256 --set max_agent_steps=320 \
+    --out "$OUT/runs/$name" --num-envs "$NUM_ENVS" --timesteps "$TIMESTEPS" \
+    --set "max_train_s=$BUDGET" --set num_evals=10 --set "num_eval_envs=$EVAL_ENVS" --set max_agent_steps=320 \
     --set "start_level=$LEVEL" --set training_metrics_steps=500000 "${EXTRA[@]}" \
     > "$OUT/train_$name.log" 2>&1 &
 done
@@ -48,7 +52,7 @@ if [ "$T" -le 30 ]; then  # timeout 0 would mean no limit at all
 fi
 for run in approach3 hybrid; do
   ck="$OUT/runs/$run"
-  [ -d "$ck/checkpoints" ] || continue
+  if [ -z "$(ls -A "$ck/checkpoints" 2>/dev/null)" ]; then echo "no checkpoint in $ck: not evaluated"; continue; fi
   for s in $SCENARIOS; do
     timeout -k 5 "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
       --out "$R/$s/${s}_$run" > "$R/logs/${s}_$run.log" 2>&1 &
@@ -58,9 +62,9 @@ for run in approach3 hybrid; do
       --residual-gate --out "$R/gated/${s}_$run" > "$R/logs/gated_${s}_$run.log" 2>&1 &
   done
   if [ "$SWEEPS" = 1 ]; then
-    timeout -k 5 "$T" python3 -m eval sweep-slope --checkpoint "$ck" --episodes 16 --angles 0:8:1 \
+    timeout -k 5 "$T" python3 -m eval sweep-slope --checkpoint "$ck" --episodes "$SWEEP_EPISODES" --angles 0:8:1 \
       --out "$R/sweep_slope_$run" > "$R/logs/sweep_slope_$run.log" 2>&1 &
-    timeout -k 5 "$T" python3 -m eval sweep-push --checkpoint "$ck" --episodes 16 --forces 0:300:25 \
+    timeout -k 5 "$T" python3 -m eval sweep-push --checkpoint "$ck" --episodes "$SWEEP_EPISODES" --forces 0:300:25 \
       --out "$R/sweep_push_$run" > "$R/logs/sweep_push_$run.log" 2>&1 &
   fi
 done
