@@ -21,7 +21,7 @@ SWEEP_EPISODES=${SWEEP_EPISODES:-16}
 EXTRA=()
 [ -n "${EXP_FAILED:-}" ] && EXTRA=(--set "experience_failed=$EXP_FAILED")
 BUDGET=${1:-400}
-LEVEL=${2:-20}
+LEVEL=${2:-10}
 DEADLINE=${3:-570}
 EPISODES=${4:-256}
 OUT=${OUT:-/tmp/out}
