@@ -5,9 +5,11 @@ differently: none (nominal), the largest displacement towards +y / -y / +x / -x 
 agent step, and uniformly random actions. If the episodes end at the same agent step for
 the same reason whatever the policy, no footstep policy can change the outcome. The
 record also gives the tick at which the first footstep an action can move enters the
-IS-MPC's preview (2 (ss + ds) - horizon: the plan's first step is an initial double
-support of 2 (ss + ds) ticks), the explanation this experiment tests; with the seed
-code's timing that tick is below 0 and the outcome is still unchanged
+IS-MPC's preview: the ZMP centre starts towards footstep 2 (the first displaced one in
+step 0, displacement.first_displaced_index) in step 1's double support, tick
+initial_ds + ss, so it enters the preview at initial_ds + ss - horizon (the plan's first
+step is an initial double support of ControllerConfig.first_step_ticks). With the seed
+code's timing that tick is 30, before the failure, and the outcome is still unchanged
 (docs/sim3_learnability.md).
 
 Usage: python scripts/sim3_action_effect.py [episodes] [out.json] [ss,ds,horizon[,admm_iters[,initial_ds]]] [keep-walking]
@@ -72,7 +74,7 @@ def main(episodes: int = 64, out: str = "docs/eval/sim3_action_effect.json", tim
     first_ds = ccfg.first_step_ticks
     result = {"episodes": episodes, "ss_ticks": ccfg.ss_ticks, "ds_ticks": ccfg.ds_ticks,
               "horizon_ticks": ccfg.horizon, "mpc_admm_iters": ccfg.mpc_admm_iters, "initial_double_support_ticks": first_ds,
-              "first_movable_footstep_enters_preview_at_tick": first_ds - ccfg.horizon,
+              "first_movable_footstep_enters_preview_at_tick": first_ds + ccfg.ss_ticks - ccfg.horizon,
               "ticks_per_agent_step": nominal.env_cfg.ticks_per_step,
               "terminate_on_mpc_failure": not overrides, "policies": {}}
     steps0 = None
