@@ -16,7 +16,8 @@ import sys
 from hrp4_mjx import evaluate
 
 
-def main(episodes: int = 32, levels: str = "0,5,10,15,20", out: str = "docs/eval/nominal_by_level.json") -> None:
+def main(episodes: int = 32, levels: str = "0,5,10,15,20",
+         out: str = "docs/eval/nominal_by_level.json") -> None:
     nominal = evaluate.nominal_agent("approach3")
     rows = []
     for level in (int(v) for v in levels.split(",")):
@@ -24,7 +25,8 @@ def main(episodes: int = 32, levels: str = "0,5,10,15,20", out: str = "docs/eval
         metrics, res = evaluate.run_scenario(nominal, "sim1", episodes, seed=0, record=0, start_level=level,
                                              fixed_slope_x=None, fixed_slope_y=None)
         row = {"level": level, "episodes": episodes, "success_rate": metrics["success_rate"],
-               "success_rate_ci95": metrics["success_rate_ci95"], "falls_by_reason": metrics["falls_by_reason"],
+               "success_rate_ci95": metrics["success_rate_ci95"],
+               "falls_by_reason": metrics["falls_by_reason"],
                "agent_steps_mean": float(res["steps"].mean())}
         rows.append(row)
         print(json.dumps(row), flush=True)

@@ -12,7 +12,8 @@ step is an initial double support of ControllerConfig.first_step_ticks). With th
 code's timing that tick is 30, before the failure, and the outcome is still unchanged
 (docs/sim3_learnability.md).
 
-Usage: python scripts/sim3_action_effect.py [episodes] [out.json] [ss,ds,horizon[,admm_iters[,initial_ds]]] [keep-walking]
+Usage: python scripts/sim3_action_effect.py [episodes] [out.json]
+           [ss,ds,horizon[,admm_iters[,initial_ds]]] [keep-walking]
 The third argument replaces the controller's step timing and preview (DESIGN: 70,30,100;
 the seed code: 40,30,150) for this experiment only; a longer preview needs more ADMM
 iterations (at 250 ticks the default 50 leave the first tick's dual residual above tolerance:
@@ -73,7 +74,8 @@ def main(episodes: int = 64, out: str = "docs/eval/sim3_action_effect.json", tim
     ccfg = controller.default_controller_config(load_robot())
     first_ds = ccfg.first_step_ticks
     result = {"episodes": episodes, "ss_ticks": ccfg.ss_ticks, "ds_ticks": ccfg.ds_ticks,
-              "horizon_ticks": ccfg.horizon, "mpc_admm_iters": ccfg.mpc_admm_iters, "initial_double_support_ticks": first_ds,
+              "horizon_ticks": ccfg.horizon, "mpc_admm_iters": ccfg.mpc_admm_iters,
+              "initial_double_support_ticks": first_ds,
               "first_movable_footstep_enters_preview_at_tick": first_ds + ccfg.ss_ticks - ccfg.horizon,
               "ticks_per_agent_step": nominal.env_cfg.ticks_per_step,
               "terminate_on_mpc_failure": not overrides, "policies": {}}
