@@ -31,7 +31,10 @@ def main(episodes: int = 32, levels: str = "0,5,10,15,20",
         row = {"level": level, "episodes": episodes, "success_rate": metrics["success_rate"],
                "success_rate_ci95": metrics["success_rate_ci95"],
                "falls_by_reason": metrics["falls_by_reason"],
-               "agent_steps_mean": float(res["steps"].mean())}
+               "agent_steps_mean": float(res["steps"].mean()),
+               # how much the agent moved the plan: tells a harmful policy from an idle one
+               "footstep_deviation_m": metrics["footstep_deviation_m"],
+               "interventions_per_episode": metrics["interventions_per_episode"]}
         rows.append(row)
         print(json.dumps(row), flush=True)
     with open(out, "w") as f:
