@@ -50,6 +50,11 @@ class EnvConfig:
     use_ang_mom_reward: bool = False
     w_footstep: float = 10.0
     sigma_footstep: float = 0.15  # r_fs1: feet too close
+    # r_fs1's own weight; None = w_footstep (eq. 12 has one w_f for both terms). r_fs1 still
+    # pays about +1 per step for lengthening a nominal step by 0.1 m, which trained agents
+    # exploit (docs/evaluation.md); 0 leaves the feet_collision termination alone to keep
+    # the feet apart
+    w_footstep_close: float | None = None
     sigma_footstep_bonus: float = 0.2  # r_fs2: close to the original footstep
     use_footstep_bonus: bool = True
     w_action_swing: float = 1.0
@@ -129,6 +134,10 @@ def _validate(cfg: EnvConfig) -> None:
             fail(name, "must be in [0, 1]")
     if cfg.xi_min > cfg.xi_max:
         fail("xi_min", f"must be <= xi_max = {cfg.xi_max}")
+    v = cfg.w_footstep_close
+    if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
+                                                      and v >= 0)):
+        fail("w_footstep_close", "must be None (= w_footstep) or a finite number >= 0")
     for name in ("collision_box_x", "collision_box_y"):
         v = getattr(cfg, name)
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

@@ -187,11 +187,13 @@ def com_vel_reward(cfg: EnvConfig, com_vel, com_vel_ref):
 
 
 def footstep_close_reward(cfg: EnvConfig, next_footstep):
-    """r_fs1 (eq. 12), (): -Ker_f(|df|^2) with w_footstep, sigma_footstep; df = the next
+    """r_fs1 (eq. 12), (): -Ker_f(|df|^2) with w_footstep_close (None: w_footstep),
+    sigma_footstep; df = the next
     footstep's (x, y) relative to the support foot, m. The kernel takes the squared
     distance as written in eq. 12, so sigma_footstep is in m^2 (see the module doc for how
     flat that makes the penalty)."""
-    return -kernel(_sq_norm_xy(next_footstep), cfg.w_footstep, cfg.sigma_footstep)
+    w = cfg.w_footstep if cfg.w_footstep_close is None else cfg.w_footstep_close
+    return -kernel(_sq_norm_xy(next_footstep), w, cfg.sigma_footstep)
 
 
 def footstep_bonus_reward(cfg: EnvConfig, next_footstep, next_footstep_orig):

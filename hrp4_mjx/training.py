@@ -13,7 +13,11 @@
 observation normaliser are restored (brax restores no optimiser state: Adam's moments
 restart), the step counter continues from the checkpoint's step, and only the remaining
 timesteps are trained. Progress lost by an interruption is at most one evaluation
-interval (num_timesteps / num_evals).
+interval (num_timesteps / num_evals). The training envs' curriculum states live inside
+brax's training loop, out of reach of the checkpoint callback, so a resumed run restarts
+every training env at the run's last logged mean training level (train_metrics.csv,
+rounded; experience 0) instead of at start_level; the evaluation envs keep start_level,
+so the evaluation rows of the original and the resumed run stay comparable.
 """
 
 from __future__ import annotations
@@ -153,6 +157,34 @@ def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
     return os.path.join(ckpt_dir, f"{steps[-1]:012d}"), steps[-1]
 
 
+def append_csv_row(path: str, row: dict) -> None:
+    """Appends row to the CSV at path under the file's own header. A row with columns the
+    header lacks (brax logs only episode/sps while no training episode has ended yet; a
+    resumed run may log in another order) rewrites the file once with the union of the
+    columns, old rows left blank in the new ones: no value is dropped or misaligned."""
+    fields = None
+    if os.path.exists(path):
+        with open(path, newline="") as f:
+            fields = next(csv.reader(f), None)
+    if fields is None:
+        fields = list(row)
+        with open(path, "w", newline="") as f:
+            csv.DictWriter(f, fieldnames=fields).writeheader()
+    missing = [k for k in row if k not in fields]
+    if missing:
+        with open(path, newline="") as f:
+            old_rows = list(csv.DictReader(f))
+        fields = fields + missing
+        tmp = path + ".tmp"
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(old_rows)
+        os.replace(tmp, path)
+    with open(path, "a", newline="") as f:
+        csv.DictWriter(f, fieldnames=fields).writerow(row)
+
+
 class TimeBudgetReached(Exception):
     """Raised by the logger at the first evaluation past TrainConfig.max_train_s."""
 
@@ -170,7 +202,6 @@ class _Logger:
         self.train_csv_path = os.path.join(run_dir, "train_metrics.csv")
         self.t0 = time.time()
         self.last = {"eval": (self.t0, step_offset), "train": (self.t0, step_offset)}
-        self.fields = {}
         self.train_level = None
         try:
             from tensorboardX import SummaryWriter
@@ -191,15 +222,7 @@ class _Logger:
         row = {"step": step, "wall_s": now - self.t0, "steps_per_s": rate}
         row.update({k: float(v) for k, v in metrics.items()})
         (self.train_rows if kind == "train" else self.rows).append(row)
-        path = self.train_csv_path if kind == "train" else self.csv_path
-        new_file = not os.path.exists(path)
-        if kind not in self.fields:
-            self.fields[kind] = list(row)
-        with open(path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=self.fields[kind], extrasaction="ignore")
-            if new_file:
-                writer.writeheader()
-            writer.writerow(row)
+        append_csv_row(self.train_csv_path if kind == "train" else self.csv_path, row)
         if self.tb is not None:
             for k, v in row.items():
                 if k != "step":
@@ -224,6 +247,18 @@ class _Logger:
             text += f" train_level={self.train_level:.1f}"
         print(f"\r[train] {100 * done:5.1f}% step {step}/{self.total} {rate:.0f} steps/s "
               f"ETA {eta} {text}", end="", file=sys.stderr, flush=True)
+
+
+def last_training_level(run_dir: str) -> int | None:
+    """The training envs' mean curriculum level in the newest row of run_dir's
+    train_metrics.csv, rounded; None when there is no such row (or no finite level)."""
+    path = os.path.join(run_dir, "train_metrics.csv")
+    if not os.path.exists(path):
+        return None
+    with open(path, newline="") as f:
+        levels = [row.get("episode/level") for row in csv.DictReader(f)]
+    levels = [float(v) for v in levels if v not in (None, "") and math.isfinite(float(v))]
+    return int(round(levels[-1])) if levels else None
 
 
 def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
@@ -255,7 +290,13 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     if remaining <= 0:
         raise ValueError(f"--resume: the checkpoint is at step {offset} >= "
                          f"num_timesteps = {cfg.num_timesteps}")
-    env = HRP4Env(env_cfg)
+    env = eval_env = HRP4Env(env_cfg)
+    resumed_level = last_training_level(run_dir) if resume else None
+    if resumed_level is not None and env_cfg.curriculum:
+        resumed_level = min(max(resumed_level, 0), env_cfg.max_level)
+        env = HRP4Env(dataclasses.replace(env_cfg, start_level=resumed_level))
+    else:
+        resumed_level = None
     logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress, max_train_s=cfg.max_train_s)
     ckpt_root = os.path.join(run_dir, "checkpoints")
     newest = {}
@@ -267,7 +308,8 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
 
     t0 = time.time()
     try:
-        make_policy, params, _ = _run_ppo(cfg, env, env_cfg, remaining, restore, offset, logger, save_params)
+        make_policy, params, _ = _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger,
+                                          save_params)
     except TimeBudgetReached:
         make_policy, params = newest["make_policy"], newest["params"]
     # what was trained is the newest checkpoint's step: brax rounds the run up to whole
@@ -280,6 +322,7 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     summary = {
         "preset": cfg.preset, "device": str(jax.devices()[0].device_kind),
         "num_envs": cfg.num_envs, "num_timesteps": cfg.num_timesteps, "resumed_from_step": offset,
+        "resumed_training_level": resumed_level,
         "trained_steps": trained, "final_step": offset + trained,
         "stopped_by_time_budget": stopped_by_budget, "max_train_s": cfg.max_train_s,
         "train_wall_s": wall, "steps_per_s": trained / wall,
@@ -296,7 +339,7 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     return make_policy, params, summary
 
 
-def _run_ppo(cfg, env, env_cfg, remaining, restore, offset, logger, save_params):
+def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, save_params):
     from hrp4_mjx.env import wrap_for_training
 
     return ppo.train(
@@ -306,6 +349,7 @@ def _run_ppo(cfg, env, env_cfg, remaining, restore, offset, logger, save_params)
         wrap_env_fn=wrap_for_training,
         num_envs=cfg.num_envs,
         num_eval_envs=cfg.num_eval_envs,
+        eval_env=eval_env,
         batch_size=cfg.batch_size,
         num_minibatches=cfg.num_minibatches,
         unroll_length=cfg.unroll_length,

@@ -142,6 +142,17 @@ def test_footstep_close_on_squared_distance():
     assert r(next_footstep=[0.0, 0.1], next_footstep_orig=[0.0, 0.1])["footstep_close"] < FS1_02
 
 
+def test_footstep_close_has_its_own_weight():
+    kw = dict(next_footstep=[0.1, 0.05], next_footstep_orig=[0.1, 0.05])
+    half = r(make_env_config(w_footstep_close=5.0), **kw)
+    assert half["footstep_close"] == pytest.approx(-5.0 * math.exp(-(0.0125 / 0.15) ** 2), rel=1e-5)
+    assert half["footstep_bonus"] == pytest.approx(r(**kw)["footstep_bonus"])  # r_fs2 keeps w_footstep
+    assert r(make_env_config(w_footstep_close=0.0), **kw)["footstep_close"] == 0.0
+    for bad in (-1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="w_footstep_close"):
+            make_env_config(w_footstep_close=bad)
+
+
 def test_footstep_bonus_on_squared_distance():
     # df^r = (0.1, 0.2) - (0.0, 0.2) = (0.1, 0): |df^r|^2 = 0.01 m^2, sigma 0.2 (m^2)
     out = r(next_footstep=[0.1, 0.2], next_footstep_orig=[0.0, 0.2])

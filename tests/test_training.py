@@ -51,6 +51,21 @@ def test_run_folder_and_checkpoints(standard_run):
     assert "episode/sps" in summary["final_training_episodes"]
 
 
+def test_csv_rows_with_new_columns_keep_every_value(tmp_path):
+    path = str(tmp_path / "m.csv")
+    training.append_csv_row(path, {"step": 1, "episode/sps": 5.0})
+    training.append_csv_row(path, {"step": 2, "episode/level": 7.0, "episode/sps": 6.0})
+    training.append_csv_row(path, {"episode/sps": 8.0, "step": 3})  # another column order
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["step"] for r in rows] == ["1", "2", "3"]
+    assert [r["episode/sps"] for r in rows] == ["5.0", "6.0", "8.0"]
+    assert [r["episode/level"] for r in rows] == ["", "7.0", ""]
+    assert training.last_training_level(str(tmp_path)) is None  # not train_metrics.csv
+    os.replace(path, str(tmp_path / "train_metrics.csv"))
+    assert training.last_training_level(str(tmp_path)) == 7
+
+
 def test_restored_policy_acts_like_the_trained_one(standard_run, monkeypatch):
     run, make_policy, params, _ = standard_run
     # a relative run folder works too (orbax itself restores only absolute paths)
@@ -74,15 +89,35 @@ def test_resume_continues_from_the_saved_step(standard_run, tmp_path):
     copy = str(tmp_path / "resumed")
     shutil.copytree(run, copy)
     saved = max(int(c) for c in os.listdir(os.path.join(copy, "checkpoints")))
+    # the run "reached" level 37.4 by its last logged training episodes: the resumed
+    # training envs restart there, not at start_level (20)
+    path = os.path.join(copy, "train_metrics.csv")
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows
+    rows[-1]["episode/level"] = "37.4"  # a tiny run may have logged no ended episode yet
+    os.remove(path)
+    for row in rows:
+        training.append_csv_row(path, row)
+    assert training.last_training_level(copy) == 37
+    logged = len(rows)
     _, resumed_params, summary = training.train(_cfg("approach3", saved + 200), copy, resume=True,
                                                 progress=True)
     assert summary["resumed_from_step"] == saved
+    assert summary["resumed_training_level"] == 37
+    with open(path, newline="") as f:
+        new_levels = [float(r.get("episode/level") or "nan") for r in list(csv.DictReader(f))[logged:]]
+    # episodes that ended after the resume started at 37 (a level moves by at most one
+    # per level_up_experience episodes; NaN rows are windows where no episode ended)
+    ended = [v for v in new_levels if np.isfinite(v) and v > 0]
+    assert all(abs(v - 37) <= 1 for v in ended), new_levels
     steps = sorted(int(c) for c in os.listdir(os.path.join(copy, "checkpoints")))
     assert steps[-1] >= saved + 200 and steps[0] == 0
     # training went on from the checkpoint's normaliser state (its count kept growing)
     assert int(np.asarray(resumed_params[0].count)) > int(np.asarray(params[0].count))
     with pytest.raises(ValueError, match="no checkpoint"):
         training.train(_cfg("approach3", 100), str(tmp_path / "empty"), resume=True)
+    assert training.last_training_level(str(tmp_path / "empty")) is None
 
 
 def test_hybrid_head_trains_and_checkpoints(tmp_path):
