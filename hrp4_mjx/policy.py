@@ -196,6 +196,11 @@ class PolicyMLP(linen.Module):
     activation: networks.ActivationFn = linen.tanh
     kernel_init: networks.Initializer = jax.nn.initializers.lecun_uniform()
     action_layer_bias: bool = False
+    # zeros for the action layer's kernel: the untrained policy outputs loc 0, scale_raw 0
+    # and gate logit 0 for every observation, so its deterministic action is exactly the
+    # nominal plan (no displacement, gate closed at p = 0.5) and its exploration std is
+    # softplus(0) = 0.69 everywhere (residual-RL practice; the report initialises at random)
+    zero_action_layer: bool = False
 
     @linen.compact
     def __call__(self, data: jax.Array) -> jax.Array:
@@ -205,7 +210,8 @@ class PolicyMLP(linen.Module):
             hidden = linen.Dense(
                 size,
                 name=f"hidden_{i}",
-                kernel_init=self.kernel_init,
+                kernel_init=(jax.nn.initializers.zeros if i == last and self.zero_action_layer
+                             else self.kernel_init),
                 use_bias=self.action_layer_bias if i == last else True,
             )(hidden)
             if i != last:
@@ -222,16 +228,18 @@ def make_policy_network(
     kernel_init: networks.Initializer | None = None,
     action_layer_bias: bool = False,
     obs_key: str = "state",
+    zero_action_layer: bool = False,
 ) -> networks.FeedForwardNetwork:
     """brax FeedForwardNetwork around PolicyMLP, as brax's `networks.make_policy_network`
     (tanh_normal branch): init(key) -> params; apply(normalizer_params, params, obs (B, obs)
     or a Mapping with `obs_key`) -> (B, param_size) distribution parameters.
-    kernel_init None: lecun_uniform, brax's default."""
+    kernel_init None: lecun_uniform, brax's default. zero_action_layer: see PolicyMLP."""
     module = PolicyMLP(
         layer_sizes=list(hidden_layer_sizes) + [param_size],
         activation=activation,
         kernel_init=jax.nn.initializers.lecun_uniform() if kernel_init is None else kernel_init,
         action_layer_bias=action_layer_bias,
+        zero_action_layer=zero_action_layer,
     )
 
     def apply(processor_params, policy_params, obs):
@@ -261,6 +269,7 @@ def _make_networks(
     policy_network_kernel_init_kwargs: Mapping[str, Any] | None,
     value_network_kernel_init_fn: Callable[..., Any],
     value_network_kernel_init_kwargs: Mapping[str, Any] | None,
+    zero_action_layer: bool,
 ) -> ppo_networks.PPONetworks:
     policy_network = make_policy_network(
         dist.param_size,
@@ -271,6 +280,7 @@ def _make_networks(
         kernel_init=policy_network_kernel_init_fn(**(policy_network_kernel_init_kwargs or {})),
         action_layer_bias=action_layer_bias,
         obs_key=policy_obs_key,
+        zero_action_layer=zero_action_layer,
     )
     value_network = networks.make_value_network(
         observation_size,
@@ -307,6 +317,7 @@ def make_standard_ppo_networks(
     policy_network_kernel_init_kwargs: Mapping[str, Any] | None = None,
     value_network_kernel_init_fn: Callable[..., Any] = jax.nn.initializers.lecun_uniform,
     value_network_kernel_init_kwargs: Mapping[str, Any] | None = None,
+    zero_action_layer: bool = False,
 ) -> ppo_networks.PPONetworks:
     """brax's make_ppo_networks (tanh_normal) with the report's architecture: policy and
     value MLPs 2x64 tanh, no bias on the policy's action layer (value net: brax's, biased).
@@ -325,6 +336,7 @@ def make_standard_ppo_networks(
         policy_network_kernel_init_kwargs,
         value_network_kernel_init_fn,
         value_network_kernel_init_kwargs,
+        zero_action_layer,
     )
 
 
@@ -343,6 +355,7 @@ def make_hybrid_ppo_networks(
     policy_network_kernel_init_kwargs: Mapping[str, Any] | None = None,
     value_network_kernel_init_fn: Callable[..., Any] = jax.nn.initializers.lecun_uniform,
     value_network_kernel_init_kwargs: Mapping[str, Any] | None = None,
+    zero_action_layer: bool = False,
 ) -> ppo_networks.PPONetworks:
     """PPO networks with the HybridGaussianBernoulli distribution. action_size = n + 1 (the
     env's, gate last). Policy output (B, 2n + 1) = [loc, scale_raw, gate_logit] from one
@@ -362,4 +375,5 @@ def make_hybrid_ppo_networks(
         policy_network_kernel_init_kwargs,
         value_network_kernel_init_fn,
         value_network_kernel_init_kwargs,
+        zero_action_layer,
     )

@@ -69,6 +69,10 @@ class TrainConfig:
     batch_size: int | None = None  # GPU 1024, CPU 16
     reward_scaling: float = 0.01  # rewards are O(1-100) per step, penalties -300
     normalize_observations: bool = True
+    # zero the policy's action layer at init, so the untrained agent IS the nominal
+    # controller (deterministic action 0, hybrid gate closed); False = the report's random
+    # init. See policy.PolicyMLP.
+    zero_action_layer: bool = False
     num_evals: int = 10  # also the checkpoint interval
     num_eval_envs: int | None = None  # GPU 256, CPU 8
     # episode statistics of the TRAINING envs (their own curriculum levels, success, every
@@ -117,6 +121,9 @@ class TrainConfig:
                 isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0)):
             raise ValueError(f"TrainConfig.max_train_s must be None or a finite number > 0 (seconds), "
                              f"got {self.max_train_s!r}")
+        for name in ("normalize_observations", "log_training_metrics", "zero_action_layer"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"TrainConfig.{name} must be True or False, got {getattr(self, name)!r}")
         for name in ("num_updates_per_batch", "unroll_length", "num_evals"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {getattr(self, name)!r}")
@@ -138,13 +145,16 @@ class TrainConfig:
                              f"divisible by num_envs = {c.num_envs}")
 
 
-def network_factory(env_cfg: EnvConfig):
+def network_factory(env_cfg: EnvConfig, zero_action_layer: bool = False):
     """The report's networks: policy and value MLPs 2x64 tanh, no bias on the action layer;
-    the hybrid Gaussian-Bernoulli head when the env has the gate."""
+    the hybrid Gaussian-Bernoulli head when the env has the gate. zero_action_layer only
+    changes the initialisation (a restored checkpoint's parameters replace it)."""
+    import functools
+
     from hrp4_mjx import policy
 
     make = policy.make_hybrid_ppo_networks if env_cfg.gate else policy.make_standard_ppo_networks
-    return make
+    return functools.partial(make, zero_action_layer=True) if zero_action_layer else make
 
 
 def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
@@ -363,7 +373,7 @@ def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, sa
         normalize_observations=cfg.normalize_observations,
         num_evals=cfg.num_evals,
         seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
-        network_factory=network_factory(env_cfg),
+        network_factory=network_factory(env_cfg, cfg.zero_action_layer),
         restore_checkpoint_path=restore,
         progress_fn=logger,
         policy_params_fn=save_params,

@@ -195,6 +195,36 @@ def test_network_sizes_and_no_action_bias(factory, param_size):
     assert pb["params"]["hidden_2"]["bias"].shape == (param_size,)
 
 
+@pytest.mark.parametrize("gated", [True, False])
+def test_zero_action_layer_starts_at_the_nominal_plan(gated):
+    """zero_action_layer: every observation gives loc 0 (deterministic action 0: no
+    displacement), std softplus(0) + min_std, and for the hybrid p = 0.5 with the gate
+    closed in the mode (it opens only for p > 0.5); the hidden layers stay random."""
+    from hrp4_mjx import training
+    from hrp4_mjx.env_config import make_env_config
+
+    cfg = make_env_config("hybrid" if gated else "approach3")
+    nets = training.network_factory(cfg, zero_action_layer=True)(27, N + 1 if gated else N)
+    pp = nets.policy_network.init(jax.random.PRNGKey(0))
+    assert not np.any(np.asarray(pp["params"]["hidden_2"]["kernel"]))
+    assert np.std(np.asarray(pp["params"]["hidden_0"]["kernel"])) > 0.05
+    obs = _fake_obs(jax.random.PRNGKey(3), (7,), 27)
+    out = nets.policy_network.apply(None, pp, obs)
+    np.testing.assert_array_equal(np.asarray(out), 0.0)
+    act = ppo_networks.make_inference_fn(nets)((None, pp, None), deterministic=True)
+    a, _ = act(obs, jax.random.PRNGKey(4))
+    np.testing.assert_array_equal(np.asarray(a[:, :N]), 0.0)
+    dist = nets.parametric_action_distribution
+    if gated:
+        assert set(np.unique(np.asarray(a[:, -1]))) == {-1.0}  # gate closed
+        np.testing.assert_allclose(np.asarray(dist.gate_prob(out)), 0.5)
+    scale = dist.create_dist(out).scale
+    np.testing.assert_allclose(np.asarray(scale), np.log(2.0) + 0.001, rtol=1e-6)
+    # the default stays the report's random init
+    default = training.network_factory(cfg)(27, N + 1 if gated else N).policy_network
+    assert np.any(np.asarray(default.init(jax.random.PRNGKey(0))["params"]["hidden_2"]["kernel"]))
+
+
 @pytest.mark.parametrize("factory", [policy.make_hybrid_ppo_networks, policy.make_standard_ppo_networks])
 def test_brax_ppo_loss_finite(factory):
     """brax's compute_ppo_loss on a tiny [B, T] batch whose extras come from brax's own

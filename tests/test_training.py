@@ -142,6 +142,8 @@ def test_bad_config_fails_before_compiling():
     # several devices: each takes batch_size / devices samples of every minibatch
     with pytest.raises(ValueError, match="batch_size = 1 must be divisible by the 2"):
         training.TrainConfig(num_envs=2, batch_size=1, num_minibatches=2).check_batch(2)
+    with pytest.raises(ValueError, match="zero_action_layer must be True or False, got 'yes'"):
+        training.TrainConfig(zero_action_layer="yes")
 
 
 def test_time_budget_stops_cleanly_at_an_evaluation(tmp_path):
