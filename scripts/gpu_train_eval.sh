@@ -8,7 +8,8 @@
 # Usage: scripts/gpu_train_eval.sh [train_budget_s] [start_level] [deadline_s] [episodes]
 # Env: SCENARIOS (default "sim3 sim1"), GATED (residual-gated, default "sim3 sim1"), SWEEPS=1,
 #   EXP_FAILED (curriculum experience per failed episode; default: the config's -1, so the
-#   level falls to where the agent completes plans; 0 keeps it at start_level or above).
+#   level falls to where the agent completes plans; 0 keeps it at start_level or above),
+#   TRAIN_SET (space-separated key=value pairs passed to both trainings as --set).
 # Training only: SCENARIOS= GATED= scripts/gpu_train_eval.sh ...
 set -u
 SCENARIOS=${SCENARIOS-sim3 sim1}
@@ -20,6 +21,7 @@ EVAL_ENVS=${EVAL_ENVS:-256}
 SWEEP_EPISODES=${SWEEP_EPISODES:-16}
 EXTRA=()
 [ -n "${EXP_FAILED:-}" ] && EXTRA=(--set "experience_failed=$EXP_FAILED")
+for kv in ${TRAIN_SET:-}; do EXTRA+=(--set "$kv"); done  # e.g. TRAIN_SET="zero_action_layer=True"
 BUDGET=${1:-400}
 LEVEL=${2:-10}
 DEADLINE=${3:-570}
