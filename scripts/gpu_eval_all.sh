@@ -1,22 +1,29 @@
 #!/usr/bin/env bash
 # Issue 5's GPU run: every scenario (nominal, approach3, hybrid; 256 episodes each), the
 # residual-gated agents, and both sweeps, as parallel processes on one GPU (compiles are
-# CPU-bound: one process per scenario compiles them side by side). Results land in
-# $OUT/report; `python -m eval report --collect --out <that folder>` builds the table and index.
-# Usage: scripts/gpu_eval_all.sh [runs_dir] [episodes] [sweep_episodes] [limit_s]
+# CPU-bound: one process per scenario compiles them side by side). Results are packed
+# into $OUT/report.tgz (the device returns at most 8 files, 2 folders down); unpack it
+# and run `python -m eval report --collect --out <report folder>` for the table and index.
+# Usage: scripts/gpu_eval_all.sh [runs_dir or runs.tgz from gpu_train_eval.sh, carried]
+#   [episodes] [sweep_episodes] [limit_s]
 set -u
 RUNS=${1:-/tmp/runs}
+if [ -f "$RUNS" ]; then  # a runs.tgz (its top folder is runs/)
+  mkdir -p /tmp/runs_in && tar -xzf "$RUNS" -C /tmp/runs_in && RUNS=/tmp/runs_in/runs
+fi
 EPISODES=${2:-256}
 SWEEP=${3:-16}
 LIMIT=${4:-560}  # every process is cut here, so the call returns inside its limit
 OUT=${OUT:-/tmp/out}
-R="$OUT/report"
+W=${WORK:-/tmp/work}
+R="$W/report"
+mkdir -p "$OUT"
 mkdir -p "$R/logs"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # ~12 processes share the card
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 A3=$RUNS/approach3
 HY=$RUNS/hybrid
-nvidia-smi --query-gpu=name --format=csv,noheader | tee "$R/gpu.txt"
+nvidia-smi --query-gpu=name --format=csv,noheader | tee "$R/gpu.txt" "$OUT/gpu.txt"
 for s in sim1 sim2 sim3 sim4 sim5_pushes sim5_slope; do
   timeout -k 5 "$LIMIT" python3 -m eval report --runs "$A3" "$HY" --scenarios $s --episodes "$EPISODES" --sweep-episodes 0 \
     --out "$R/$s" > "$R/logs/$s.log" 2>&1 &
@@ -32,4 +39,5 @@ timeout -k 5 "$LIMIT" python3 -m eval sweep-slope --nominal --checkpoint "$A3" -
 timeout -k 5 "$LIMIT" python3 -m eval sweep-push --nominal --checkpoint "$A3" --checkpoint "$HY" --episodes "$SWEEP" \
   --forces 0:300:25 --out "$R/sweep_push" > "$R/logs/sweep_push.log" 2>&1 &
 wait
+tar -czf "$OUT/report.tgz" -C "$W" report
 for f in "$R"/logs/*.log; do echo "== $f"; tail -n 3 "$f"; done

@@ -3,8 +3,11 @@
 # same time on one card, each stopped by its wall-clock budget; then every evaluation of
 # the two agents as parallel processes (compiles are CPU-bound, so one process per
 # scenario / sweep compiles side by side), all cut at a global deadline so the call
-# returns within its limit. Results: $OUT/runs/<preset>, $OUT/report/... (the nominal
-# controller's tables come from the CPU; `python -m eval report --collect` merges).
+# returns within its limit. The device returns at most 8 files, at most 2 folders down, so
+# everything is written under $WORK and packed at the end: $OUT/runs.tgz (run folders:
+# config, checkpoints, metrics, tb), $OUT/report.tgz (evaluations), $OUT/logs.tgz, and
+# $OUT/gpu.txt. Unpack here with `tar -xzf runs.tgz -C DIR` (the nominal controller's
+# tables come from the CPU; `python -m eval report --collect` merges).
 # Usage: scripts/gpu_train_eval.sh [train_budget_s] [start_level] [deadline_s] [episodes]
 # Env: SCENARIOS (default "sim3 sim1"), GATED (residual-gated, default "sim3 sim1"), SWEEPS=1,
 #   EXP_FAILED (curriculum experience per failed episode; default: the config's -1, so the
@@ -16,7 +19,12 @@ SCENARIOS=${SCENARIOS-sim3 sim1}
 GATED=${GATED-sim3 sim1}
 SWEEPS=${SWEEPS:-0}
 NUM_ENVS=${NUM_ENVS:-4096}
-TIMESTEPS=${TIMESTEPS:-10000000}
+# measured on an H100 (2026-12-15), two 4096-env runs sharing the card: ~128 s of compile
+# and the step-0 evaluation, then ~5.7k agent steps/s per run. An evaluation interval
+# (= checkpoint interval) of TIMESTEPS / NUM_EVALS = 500k steps gives a checkpoint about
+# every 1.5 min; with 10M / 10 the first one came after the 290 s cap and nothing was kept.
+TIMESTEPS=${TIMESTEPS:-3000000}
+NUM_EVALS=${NUM_EVALS:-6}
 EVAL_ENVS=${EVAL_ENVS:-256}
 SWEEP_EPISODES=${SWEEP_EPISODES:-16}
 EXTRA=()
@@ -27,33 +35,36 @@ LEVEL=${2:-10}
 DEADLINE=${3:-570}
 EPISODES=${4:-256}
 OUT=${OUT:-/tmp/out}
+W=${WORK:-/tmp/work}
 T0=$(date +%s)
 left() { echo $((DEADLINE - ($(date +%s) - T0))); }
-mkdir -p "$OUT/runs" "$OUT/report/logs"
+mkdir -p "$OUT" "$W/runs" "$W/report/logs" "$W/logs"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null | tee "$OUT/gpu.txt"
-# the budget is checked at evaluations, so a run stops up to one interval (~1.3M steps)
-# past it; the hard cap leaves the evaluations at least 120 s of the deadline
+# the budget is checked at evaluations, so a run stops up to one interval
+# (TIMESTEPS / NUM_EVALS steps) past it; the hard cap leaves the evaluations at least 120 s of the deadline
 CAP=$((BUDGET + 90))
 [ $CAP -gt $((DEADLINE - 120)) ] && CAP=$((DEADLINE - 120))
 for name in approach3 hybrid; do
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 timeout -k 10 $CAP python3 -m train --preset $name \
-    --out "$OUT/runs/$name" --num-envs "$NUM_ENVS" --timesteps "$TIMESTEPS" \
-    --set "max_train_s=$BUDGET" --set num_evals=10 --set "num_eval_envs=$EVAL_ENVS" --set max_agent_steps=320 \
+    --out "$W/runs/$name" --num-envs "$NUM_ENVS" --timesteps "$TIMESTEPS" \
+    --set "max_train_s=$BUDGET" --set "num_evals=$NUM_EVALS" --set "num_eval_envs=$EVAL_ENVS" --set max_agent_steps=320 \
     --set "start_level=$LEVEL" --set training_metrics_steps=500000 "${EXTRA[@]}" \
-    > "$OUT/train_$name.log" 2>&1 &
+    > "$W/logs/train_$name.log" 2>&1 &
 done
 wait
 echo "training done after $(( $(date +%s) - T0 )) s"
-[ "$OUT/runs" != /tmp/runs ] && rm -rf /tmp/runs && cp -r "$OUT/runs" /tmp/runs
+[ "$W/runs" != /tmp/runs ] && rm -rf /tmp/runs && cp -r "$W/runs" /tmp/runs  # for gpu_eval_all.sh
+# pack the runs now, so they come back even if an evaluation overruns the call's limit
+tar -czf "$OUT/runs.tgz" -C "$W" runs
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # the evaluation processes share the card
-R="$OUT/report"
+R="$W/report"
 T=$(left)
 if [ "$T" -le 30 ]; then  # timeout 0 would mean no limit at all
   echo "no time left for the evaluations ($T s)"; SCENARIOS=""; GATED=""; SWEEPS=0; T=1
 fi
 for run in approach3 hybrid; do
-  ck="$OUT/runs/$run"
+  ck="$W/runs/$run"
   if [ -z "$(ls -A "$ck/checkpoints" 2>/dev/null)" ]; then echo "no checkpoint in $ck: not evaluated"; continue; fi
   for s in $SCENARIOS; do
     timeout -k 5 "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
@@ -72,5 +83,7 @@ for run in approach3 hybrid; do
 done
 wait
 echo "evaluation done after $(( $(date +%s) - T0 )) s"
-for name in approach3 hybrid; do echo "== train $name"; tail -c 1200 "$OUT/train_$name.log"; done
+tar -czf "$OUT/report.tgz" -C "$W" report
+tar -czf "$OUT/logs.tgz" -C "$W" logs
+for name in approach3 hybrid; do echo "== train $name"; tail -c 1200 "$W/logs/train_$name.log"; done
 for f in "$R"/logs/*.log; do echo "== $f"; tail -n 2 "$f" | cut -c1-300; done
