@@ -189,7 +189,8 @@ def append_csv_row(path: str, row: dict) -> None:
         with open(tmp, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=fields)
             writer.writeheader()
-            writer.writerows(old_rows)
+            # a half-written last line can carry more fields than the header (key None)
+            writer.writerows({k: v for k, v in r.items() if k is not None} for r in old_rows)
         os.replace(tmp, path)
     with open(path, "a", newline="") as f:
         csv.DictWriter(f, fieldnames=fields).writerow(row)
@@ -260,15 +261,22 @@ class _Logger:
 
 
 def last_training_level(run_dir: str) -> int | None:
-    """The training envs' mean curriculum level in the newest row of run_dir's
-    train_metrics.csv, rounded; None when there is no such row (or no finite level)."""
+    """The training envs' mean curriculum level (brax's mean over the last 100 ended
+    training episodes) in the newest row of run_dir's train_metrics.csv that has one,
+    rounded half up; None when no row has a finite level."""
     path = os.path.join(run_dir, "train_metrics.csv")
     if not os.path.exists(path):
         return None
+    levels = []
     with open(path, newline="") as f:
-        levels = [row.get("episode/level") for row in csv.DictReader(f)]
-    levels = [float(v) for v in levels if v not in (None, "") and math.isfinite(float(v))]
-    return int(round(levels[-1])) if levels else None
+        for row in csv.DictReader(f):
+            try:
+                v = float(row.get("episode/level") or "nan")
+            except ValueError:  # a half-written line of an interrupted run
+                continue
+            if math.isfinite(v):
+                levels.append(v)
+    return int(math.floor(levels[-1] + 0.5)) if levels else None
 
 
 def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
@@ -306,6 +314,9 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
         resumed_level = min(max(resumed_level, 0), env_cfg.max_level)
         env = HRP4Env(dataclasses.replace(env_cfg, start_level=resumed_level))
     else:
+        if resume and env_cfg.curriculum:
+            print(f"[train] --resume: no training level logged in {run_dir}/train_metrics.csv; "
+                  f"the training envs restart at start_level = {env_cfg.start_level}", file=sys.stderr)
         resumed_level = None
     logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress, max_train_s=cfg.max_train_s)
     ckpt_root = os.path.join(run_dir, "checkpoints")

@@ -9,7 +9,8 @@
 set -u
 RUNS=${1:-/tmp/runs}
 if [ -f "$RUNS" ]; then  # a runs.tgz (its top folder is runs/)
-  mkdir -p /tmp/runs_in && tar -xzf "$RUNS" -C /tmp/runs_in && RUNS=/tmp/runs_in/runs
+  rm -rf /tmp/runs_in && mkdir -p /tmp/runs_in && tar -xzf "$RUNS" -C /tmp/runs_in || exit 1
+  RUNS=/tmp/runs_in/runs
 fi
 EPISODES=${2:-256}
 SWEEP=${3:-16}
@@ -17,6 +18,7 @@ LIMIT=${4:-560}  # every process is cut here, so the call returns inside its lim
 OUT=${OUT:-/tmp/out}
 W=${WORK:-/tmp/work}
 R="$W/report"
+rm -rf "$R"  # a warm machine keeps /tmp: never pack an earlier call's report
 mkdir -p "$OUT"
 mkdir -p "$R/logs"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # ~12 processes share the card

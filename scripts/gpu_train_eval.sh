@@ -29,7 +29,9 @@ EVAL_ENVS=${EVAL_ENVS:-256}
 SWEEP_EPISODES=${SWEEP_EPISODES:-16}
 EXTRA=()
 [ -n "${EXP_FAILED:-}" ] && EXTRA=(--set "experience_failed=$EXP_FAILED")
+set -f  # no globbing of the pairs
 for kv in ${TRAIN_SET:-}; do EXTRA+=(--set "$kv"); done  # e.g. TRAIN_SET="zero_action_layer=True"
+set +f
 BUDGET=${1:-400}
 LEVEL=${2:-10}
 DEADLINE=${3:-570}
@@ -38,6 +40,7 @@ OUT=${OUT:-/tmp/out}
 W=${WORK:-/tmp/work}
 T0=$(date +%s)
 left() { echo $((DEADLINE - ($(date +%s) - T0))); }
+rm -rf "$W"  # a warm machine keeps /tmp: never mix in an earlier call's runs
 mkdir -p "$OUT" "$W/runs" "$W/report/logs" "$W/logs"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null | tee "$OUT/gpu.txt"
@@ -49,7 +52,7 @@ for name in approach3 hybrid; do
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 timeout -k 10 $CAP python3 -m train --preset $name \
     --out "$W/runs/$name" --num-envs "$NUM_ENVS" --timesteps "$TIMESTEPS" \
     --set "max_train_s=$BUDGET" --set "num_evals=$NUM_EVALS" --set "num_eval_envs=$EVAL_ENVS" --set max_agent_steps=320 \
-    --set "start_level=$LEVEL" --set training_metrics_steps=500000 "${EXTRA[@]}" \
+    --set "start_level=$LEVEL" --set training_metrics_steps=500000 ${EXTRA[@]+"${EXTRA[@]}"} \
     > "$W/logs/train_$name.log" 2>&1 &
 done
 wait
@@ -57,6 +60,7 @@ echo "training done after $(( $(date +%s) - T0 )) s"
 [ "$W/runs" != /tmp/runs ] && rm -rf /tmp/runs && cp -r "$W/runs" /tmp/runs  # for gpu_eval_all.sh
 # pack the runs now, so they come back even if an evaluation overruns the call's limit
 tar -czf "$OUT/runs.tgz" -C "$W" runs
+tar -czf "$OUT/logs.tgz" -C "$W" logs
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # the evaluation processes share the card
 R="$W/report"
 T=$(left)

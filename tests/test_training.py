@@ -64,6 +64,36 @@ def test_csv_rows_with_new_columns_keep_every_value(tmp_path):
     assert training.last_training_level(str(tmp_path)) is None  # not train_metrics.csv
     os.replace(path, str(tmp_path / "train_metrics.csv"))
     assert training.last_training_level(str(tmp_path)) == 7
+    with open(tmp_path / "train_metrics.csv", "a") as f:
+        f.write("4,5.0,oops\n")  # a garbled line: a non-numeric level
+    assert training.last_training_level(str(tmp_path)) == 7
+    training.append_csv_row(str(tmp_path / "train_metrics.csv"), {"step": 5, "new": 1.0})
+    with open(tmp_path / "train_metrics.csv", newline="") as f:
+        assert list(csv.DictReader(f))[-1]["new"] == "1.0"
+
+
+def test_resume_starts_training_envs_at_the_logged_level(tmp_path, monkeypatch):
+    """The env handed to PPO for training starts at the last logged level, the evaluation
+    env at the config's start_level (no PPO is run: _run_ppo is intercepted)."""
+    run = tmp_path / "run"
+    os.makedirs(run / "checkpoints" / f"{100:012d}")
+    with open(run / "config.json", "w") as f:
+        json.dump({"train": {"preset": "approach3"}}, f)
+    training.append_csv_row(str(run / "train_metrics.csv"), {"step": 50, "episode/level": 12.5})
+    training.append_csv_row(str(run / "train_metrics.csv"), {"step": 90, "episode/sps": 3.0})
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_run_ppo(cfg, env, eval_env, *args):
+        seen.update(train=env.cfg.start_level, eval=eval_env.cfg.start_level)
+        raise Stop
+
+    monkeypatch.setattr(training, "_run_ppo", fake_run_ppo)
+    with pytest.raises(Stop):
+        training.train(_cfg("approach3", 400), str(run), resume=True, progress=False)
+    assert seen == {"train": 13, "eval": 20}  # 12.5 rounds half up; start_level 20
 
 
 def test_restored_policy_acts_like_the_trained_one(standard_run, monkeypatch):
