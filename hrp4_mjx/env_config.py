@@ -51,9 +51,9 @@ class EnvConfig:
     w_footstep: float = 10.0
     sigma_footstep: float = 0.15  # r_fs1: feet too close
     # r_fs1's own weight; None = w_footstep (eq. 12 has one w_f for both terms). r_fs1 still
-    # pays about +1 per step for lengthening a nominal step by 0.1 m, which trained agents
-    # exploit (docs/evaluation.md); 0 leaves the feet_collision termination alone to keep
-    # the feet apart
+    # pays +2 to +4 per agent step for lengthening a nominal step by 0.1 m, which trained
+    # agents exploit (docs/evaluation.md); 0 leaves the feet_collision termination alone to
+    # keep the feet apart
     w_footstep_close: float | None = None
     sigma_footstep_bonus: float = 0.2  # r_fs2: close to the original footstep
     use_footstep_bonus: bool = True

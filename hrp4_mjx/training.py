@@ -309,15 +309,18 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
         raise ValueError(f"--resume: the checkpoint is at step {offset} >= "
                          f"num_timesteps = {cfg.num_timesteps}")
     env = eval_env = HRP4Env(env_cfg)
-    resumed_level = last_training_level(run_dir) if resume else None
-    if resumed_level is not None and env_cfg.curriculum:
-        resumed_level = min(max(resumed_level, 0), env_cfg.max_level)
-        env = HRP4Env(dataclasses.replace(env_cfg, start_level=resumed_level))
-    else:
-        if resume and env_cfg.curriculum:
+    resumed_level = None
+    if resume and env_cfg.curriculum:
+        resumed_level = last_training_level(run_dir)
+        if resumed_level is None:
             print(f"[train] --resume: no training level logged in {run_dir}/train_metrics.csv; "
                   f"the training envs restart at start_level = {env_cfg.start_level}", file=sys.stderr)
-        resumed_level = None
+        else:
+            resumed_level = min(max(resumed_level, 0), env_cfg.max_level)
+            # same robot, controller and plan pool (so the same nominal L_des, whose
+            # rollouts are not redone): only the curriculum's starting level differs
+            env = HRP4Env(dataclasses.replace(env_cfg, start_level=resumed_level), controller=eval_env.ctrl,
+                          desired_angular_momentum=eval_env._l_des)
     logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress, max_train_s=cfg.max_train_s)
     ckpt_root = os.path.join(run_dir, "checkpoints")
     newest = {}

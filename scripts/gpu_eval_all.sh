@@ -19,8 +19,7 @@ OUT=${OUT:-/tmp/out}
 W=${WORK:-/tmp/work}
 R="$W/report"
 rm -rf "$R"  # a warm machine keeps /tmp: never pack an earlier call's report
-mkdir -p "$OUT"
-mkdir -p "$R/logs"
+mkdir -p "$OUT" "$R/logs"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # ~12 processes share the card
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 A3=$RUNS/approach3
