@@ -74,6 +74,14 @@ class TrainConfig:
     # init. See policy.PolicyMLP.
     zero_action_layer: bool = False
     num_evals: int = 10  # also the checkpoint interval
+    # brax's evaluator (num_eval_envs episodes from start_level, deterministic policy) at
+    # step 0 and after every interval: metrics.csv's eval/* columns and summary.json's
+    # final_eval. False skips it and its compile (on an H100 the step-0 evaluation took
+    # 112 s, its compile included): for a time-boxed GPU run whose agents are judged by
+    # `eval scenario` afterwards. The checkpoints, the time budget and the training
+    # envs' rows (train_metrics.csv) are unchanged; metrics.csv then holds brax's
+    # training/* rows (losses, sps) only.
+    run_evals: bool = True
     num_eval_envs: int | None = None  # GPU 256, CPU 8
     # episode statistics of the TRAINING envs (their own curriculum levels, success, every
     # reward term) into train_metrics.csv / TensorBoard, through brax's episode logger;
@@ -81,9 +89,10 @@ class TrainConfig:
     # restart from start_level
     log_training_metrics: bool = True
     training_metrics_steps: int | None = None  # env steps between those rows; None = every PPO step
-    # wall-clock budget (s, from the start of train(), compiles included): checked at every
-    # evaluation, after that evaluation's checkpoint is written, so the run stops cleanly at
-    # the first evaluation past the budget (up to one interval late) with the newest
+    # wall-clock budget (s, from the start of train(), compiles included): checked at the
+    # end of every interval (brax's progress_fn, with or without its evaluation), after that
+    # interval's checkpoint is written, so the run stops cleanly at the first interval end
+    # past the budget (up to one interval late) with the newest
     # checkpoint as its result. None = train all num_timesteps.
     max_train_s: float | None = None
     env_overrides: tuple = ()  # (key, value) pairs for EnvConfig
@@ -121,7 +130,7 @@ class TrainConfig:
                 isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0)):
             raise ValueError(f"TrainConfig.max_train_s must be None or a finite number > 0 (seconds), "
                              f"got {self.max_train_s!r}")
-        for name in ("normalize_observations", "log_training_metrics", "zero_action_layer"):
+        for name in ("normalize_observations", "log_training_metrics", "zero_action_layer", "run_evals"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TrainConfig.{name} must be True or False, got {getattr(self, name)!r}")
         for name in ("num_updates_per_batch", "unroll_length", "num_evals"):
@@ -386,6 +395,7 @@ def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, sa
         reward_scaling=cfg.reward_scaling,
         normalize_observations=cfg.normalize_observations,
         num_evals=cfg.num_evals,
+        run_evals=cfg.run_evals,
         seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
         network_factory=network_factory(env_cfg, cfg.zero_action_layer),
         restore_checkpoint_path=restore,

@@ -12,23 +12,29 @@
 # Env: SCENARIOS (default "sim3 sim1"), GATED (residual-gated, default "sim3 sim1"), SWEEPS=1,
 #   EXP_FAILED (curriculum experience per failed episode; default: the config's -1, so the
 #   level falls to where the agent completes plans; 0 keeps it at start_level or above),
-#   TRAIN_SET (space-separated key=value pairs passed to both trainings as --set).
+#   TRAIN_SET (space-separated key=value pairs passed to both trainings as --set),
+#   RUN_EVALS (brax's own evaluation at step 0 and every interval; default 0: skipped with
+#   its compile, since the agents are judged by `eval scenario` here and the curriculum
+#   level comes from the training envs' rows in train_metrics.csv).
 # Training only: SCENARIOS= GATED= scripts/gpu_train_eval.sh ...
 set -u
 SCENARIOS=${SCENARIOS-sim3 sim1}
 GATED=${GATED-sim3 sim1}
 SWEEPS=${SWEEPS:-0}
 NUM_ENVS=${NUM_ENVS:-4096}
-# measured on an H100 (2026-12-15), two 4096-env runs sharing the card: ~128 s of compile
-# and the step-0 evaluation, then ~5.7k agent steps/s per run. An evaluation interval
-# (= checkpoint interval) of TIMESTEPS / NUM_EVALS = 500k steps gives a checkpoint about
-# every 1.5 min; with 10M / 10 the first one came after the 290 s cap and nothing was kept.
+# measured on an H100 (2026-12-15), two 4096-env runs sharing the card: 128 s of compile
+# and brax's step-0 evaluation, then the first PPO step (655,360 agent steps: batch 1024 x
+# unroll 20 x 32 minibatches, the GPU defaults, the smallest unit brax trains in) by 243 s,
+# the training step's compile included. brax rounds every interval (= checkpoint
+# interval) up to whole PPO steps: TIMESTEPS / (NUM_EVALS - 1) = 600k -> 655,360 steps per
+# interval, 5 intervals; with 10M / 10 the first checkpoint came after the 290 s cap.
 TIMESTEPS=${TIMESTEPS:-3000000}
 NUM_EVALS=${NUM_EVALS:-6}
 EVAL_ENVS=${EVAL_ENVS:-256}
 SWEEP_EPISODES=${SWEEP_EPISODES:-16}
 EXTRA=()
-[ -n "${EXP_FAILED:-}" ] && EXTRA=(--set "experience_failed=$EXP_FAILED")
+[ "${RUN_EVALS:-0}" = 1 ] || EXTRA=(--set run_evals=False)
+[ -n "${EXP_FAILED:-}" ] && EXTRA+=(--set "experience_failed=$EXP_FAILED")
 set -f  # no globbing of the pairs
 for kv in ${TRAIN_SET:-}; do EXTRA+=(--set "$kv"); done  # e.g. TRAIN_SET="zero_action_layer=True"
 set +f

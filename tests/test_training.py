@@ -174,6 +174,8 @@ def test_bad_config_fails_before_compiling():
         training.TrainConfig(num_envs=2, batch_size=1, num_minibatches=2).check_batch(2)
     with pytest.raises(ValueError, match="zero_action_layer must be True or False, got 'yes'"):
         training.TrainConfig(zero_action_layer="yes")
+    with pytest.raises(ValueError, match="run_evals must be True or False, got 0"):
+        training.TrainConfig(run_evals=0)
 
 
 def test_time_budget_stops_cleanly_at_an_evaluation(tmp_path):
@@ -186,6 +188,25 @@ def test_time_budget_stops_cleanly_at_an_evaluation(tmp_path):
     assert 0 < summary["trained_steps"] < 400 and summary["final_step"] == summary["trained_steps"]
     ckpts = sorted(int(c) for c in os.listdir(os.path.join(run, "checkpoints")))
     assert ckpts[-1] == summary["trained_steps"]
+    _, restored = training.load_policy(run)
+    np.testing.assert_array_equal(jax.tree.leaves(restored)[0], jax.tree.leaves(params)[0])
+
+
+def test_without_evaluations_the_run_checkpoints_and_stops_on_budget(tmp_path):
+    """run_evals=False: no brax evaluation runs (no eval/* column anywhere), yet every
+    interval still writes its checkpoint and the time budget still stops the run."""
+    run = str(tmp_path / "no_evals")
+    _, params, summary = training.train(_cfg("approach3", 400, max_train_s=1e-3, run_evals=False), run,
+                                        progress=False)
+    assert summary["stopped_by_time_budget"] is True
+    assert 0 < summary["trained_steps"] < 400
+    assert summary["final_eval"] == {}
+    ckpts = sorted(int(c) for c in os.listdir(os.path.join(run, "checkpoints")))
+    assert ckpts == [0, summary["trained_steps"]]
+    with open(os.path.join(run, "metrics.csv"), newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 1 and "training/sps" in rows[0]
+    assert not any(k.startswith("eval/") for k in rows[0])
     _, restored = training.load_policy(run)
     np.testing.assert_array_equal(jax.tree.leaves(restored)[0], jax.tree.leaves(params)[0])
 
