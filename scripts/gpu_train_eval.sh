@@ -26,10 +26,12 @@ NUM_ENVS=${NUM_ENVS:-4096}
 # and brax's step-0 evaluation, then the first PPO step (655,360 agent steps: batch 1024 x
 # unroll 20 x 32 minibatches, the GPU defaults, the smallest unit brax trains in) by 243 s,
 # the training step's compile included. brax rounds every interval (= checkpoint
-# interval) up to whole PPO steps: TIMESTEPS / (NUM_EVALS - 1) = 600k -> 655,360 steps per
-# interval, 5 intervals; with 10M / 10 the first checkpoint came after the 290 s cap.
-TIMESTEPS=${TIMESTEPS:-3000000}
-NUM_EVALS=${NUM_EVALS:-6}
+# interval) up to whole PPO steps (TIMESTEPS / (NUM_EVALS - 1) = 3M / 5 = 600k became 655,360
+# steps per interval); with 10M / 10 the first checkpoint came after the 290 s cap.
+# The defaults: 10 intervals of one PPO step each (a checkpoint per PPO step), more than a
+# 10-minute call trains, so the budget, not the step count, ends the run.
+TIMESTEPS=${TIMESTEPS:-6553600}
+NUM_EVALS=${NUM_EVALS:-11}
 EVAL_ENVS=${EVAL_ENVS:-256}
 SWEEP_EPISODES=${SWEEP_EPISODES:-16}
 EXTRA=()
@@ -50,8 +52,8 @@ rm -rf "$W"  # a warm machine keeps /tmp: never mix in an earlier call's runs
 mkdir -p "$OUT" "$W/runs" "$W/report/logs" "$W/logs"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null | tee "$OUT/gpu.txt"
-# the budget is checked at evaluations, so a run stops up to one interval
-# (TIMESTEPS / NUM_EVALS steps) past it; the hard cap leaves the evaluations at least 120 s of the deadline
+# the budget is checked at interval ends, so a run stops up to one interval
+# (TIMESTEPS / (NUM_EVALS - 1) steps, rounded up to PPO steps) past it; the hard cap leaves the evaluations at least 120 s of the deadline
 CAP=$((BUDGET + 90))
 [ $CAP -gt $((DEADLINE - 120)) ] && CAP=$((DEADLINE - 120))
 for name in approach3 hybrid; do
