@@ -29,7 +29,7 @@ rm -rf "$R"  # a warm machine keeps /tmp: never pack an earlier call's report
 mkdir -p "$OUT" "$R/logs"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # ~20 processes share the card
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
-nvidia-smi --query-gpu=name --format=csv,noheader | tee "$R/gpu.txt" "$OUT/gpu.txt"
+nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | tee "$R/gpu.txt" "$OUT/gpu.txt"
 AGENTS=()  # name=checkpoint ("" = the nominal controller)
 [ "$NOMINAL" = 1 ] && AGENTS+=("nominal=")
 for run in approach3 hybrid; do

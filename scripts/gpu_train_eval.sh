@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
 # Issues 4 + 5 in ONE GPU call (the device is scarce): approach3 and hybrid trained at the
-# same time on one card, each stopped by its wall-clock budget; then every evaluation of
-# the two agents as parallel processes (compiles are CPU-bound, so one process per
-# scenario / sweep compiles side by side), all cut at a global deadline so the call
-# returns within its limit. The device returns at most 8 files, at most 2 folders down, so
+# same time on one card, each stopped by its wall-clock budget; then the two agents'
+# evaluations through scripts/gpu_eval_all.sh (parallel processes), all cut at a global
+# deadline so the call returns within its limit. The device returns at most 8 files, at most 2 folders down, so
 # everything is written under $WORK and packed at the end: $OUT/runs.tgz (run folders:
 # config, checkpoints, metrics, tb), $OUT/report.tgz (evaluations), $OUT/logs.tgz, and
 # $OUT/gpu.txt. Unpack here with `tar -xzf runs.tgz -C DIR` (the nominal controller's
@@ -49,7 +48,7 @@ W=${WORK:-/tmp/work}
 T0=$(date +%s)
 left() { echo $((DEADLINE - ($(date +%s) - T0))); }
 rm -rf "$W"  # a warm machine keeps /tmp: never mix in an earlier call's runs
-mkdir -p "$OUT" "$W/runs" "$W/report/logs" "$W/logs"
+mkdir -p "$OUT" "$W/runs" "$W/logs"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null | tee "$OUT/gpu.txt"
 # the budget is checked at interval ends, so a run stops up to one interval
@@ -69,33 +68,14 @@ echo "training done after $(( $(date +%s) - T0 )) s"
 # pack the runs now, so they come back even if an evaluation overruns the call's limit
 tar -czf "$OUT/runs.tgz" -C "$W" runs
 tar -czf "$OUT/logs.tgz" -C "$W" logs
-export XLA_PYTHON_CLIENT_PREALLOCATE=false  # the evaluation processes share the card
-R="$W/report"
 T=$(left)
 if [ "$T" -le 30 ]; then  # timeout 0 would mean no limit at all
   echo "no time left for the evaluations ($T s)"; SCENARIOS=""; GATED=""; SWEEPS=0; T=1
 fi
-for run in approach3 hybrid; do
-  ck="$W/runs/$run"
-  if [ -z "$(ls -A "$ck/checkpoints" 2>/dev/null)" ]; then echo "no checkpoint in $ck: not evaluated"; continue; fi
-  for s in $SCENARIOS; do
-    timeout -k 5 "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
-      --out "$R/$s/${s}_$run" > "$R/logs/${s}_$run.log" 2>&1 &
-  done
-  for s in $GATED; do
-    timeout -k 5 "$T" python3 -m eval scenario --checkpoint "$ck" --scenario $s --episodes "$EPISODES" \
-      --residual-gate --out "$R/gated/${s}_$run" > "$R/logs/gated_${s}_$run.log" 2>&1 &
-  done
-  if [ "$SWEEPS" = 1 ]; then
-    timeout -k 5 "$T" python3 -m eval sweep-slope --checkpoint "$ck" --episodes "$SWEEP_EPISODES" --angles 0:8:1 \
-      --out "$R/sweep_slope_$run" > "$R/logs/sweep_slope_$run.log" 2>&1 &
-    timeout -k 5 "$T" python3 -m eval sweep-push --checkpoint "$ck" --episodes "$SWEEP_EPISODES" --forces 0:300:25 \
-      --out "$R/sweep_push_$run" > "$R/logs/sweep_push_$run.log" 2>&1 &
-  fi
-done
-wait
+# the evaluations of both agents, each process cut at what is left of the deadline; they
+# pack $OUT/report.tgz from $W/report
+SCENARIOS="$SCENARIOS" GATED="$GATED" SWEEPS="$SWEEPS" NOMINAL=0 WORK="$W" OUT="$OUT" \
+  bash "$(dirname "$0")/gpu_eval_all.sh" "$W/runs" "$EPISODES" "$SWEEP_EPISODES" "$T"
 echo "evaluation done after $(( $(date +%s) - T0 )) s"
-tar -czf "$OUT/report.tgz" -C "$W" report
 tar -czf "$OUT/logs.tgz" -C "$W" logs
 for name in approach3 hybrid; do echo "== train $name"; tail -c 1200 "$W/logs/train_$name.log"; done
-for f in "$R"/logs/*.log; do echo "== $f"; tail -n 2 "$f" | cut -c1-300; done
