@@ -8,7 +8,7 @@
 # $OUT/gpu.txt. Unpack here with `tar -xzf runs.tgz -C DIR` (the nominal controller's
 # tables come from the CPU; `python -m eval report --collect` merges).
 # Usage: scripts/gpu_train_eval.sh [train_budget_s] [start_level] [deadline_s] [episodes]
-# Env: SCENARIOS (default "sim3 sim1"), GATED (residual-gated, default "sim3 sim1"), SWEEPS=1,
+# Env: SCENARIOS (default "sim3 sim1"), GATED (residual-gated, default "sim3 sim1"), SWEEPS (default 0; 1 runs both sweeps),
 #   EXP_FAILED (curriculum experience per failed episode; default: the config's -1, so the
 #   level falls to where the agent completes plans; 0 keeps it at start_level or above),
 #   TRAIN_SET (space-separated key=value pairs passed to both trainings as --set),

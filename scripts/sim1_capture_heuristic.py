@@ -30,7 +30,7 @@ import jax.numpy as jnp
 from hrp4_mjx import controller, evaluate
 from hrp4_mjx.robot import load_robot
 
-# observation layout (env._observe, eq. 5, frame_stack 1): com_vel at 6:9, v_ref at 12:15
+# observation layout (env._observe, eq. 5, frame_stack 1): com_vel at 6:9, v_ref at 12:15; the rule reads x, y
 COM_VEL, V_REF = slice(6, 8), slice(12, 14)
 
 
@@ -61,10 +61,9 @@ def main(episodes: int = 64, out: str = "docs/eval/sim1_capture_heuristic.json",
     for mode, overrides in (("terminate", {}), ("keep-walking", {"terminate_on_mpc_failure": False})):
         rows = result["modes"][mode] = {}
         for agent in agents:
-            extra = dict(overrides)
-            if agent is not nominal:
-                extra["action_bound"] = agent.env_cfg.action_bound
-            metrics, res = evaluate.run_scenario(agent, "sim1", episodes, seed=0, record=0, **extra)
+            # the rule's action_bound reaches the env through the agent's own env_cfg
+            # (evaluate.AGENT_FIELDS)
+            metrics, _ = evaluate.run_scenario(agent, "sim1", episodes, seed=0, record=0, **overrides)
             rows[agent.name] = {
                 "success_rate": metrics["success_rate"], "success_rate_ci95": metrics["success_rate_ci95"],
                 "falls_by_reason": metrics["falls_by_reason"],
