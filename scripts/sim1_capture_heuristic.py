@@ -14,13 +14,17 @@ the action bound (0.02 m per agent step), the capture point's offset from where 
 nominal walk would put it. The same seeds, so the same pushes, for every policy.
 
 Usage: python scripts/sim1_capture_heuristic.py [episodes] [out.json] [gains, e.g. 1,3]
-           [action_bound]
+           [action_bound] [KEY=VALUE ...]
 The fourth argument replaces EnvConfig.action_bound (DESIGN: 0.02 m per agent step) for
-the rule's runs (the nominal runs do not act), to test whether the bound is what limits it.
+the rule's runs (the nominal runs do not act), to test whether the bound is what limits it
+("" keeps it). Further KEY=VALUE arguments override EnvConfig fields of the scenario for
+every run, nominal included (e.g. push_ticks=3: shorter pushes, where the nominal
+controller survives more often; values are parsed as Python literals).
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import json
 import sys
@@ -45,7 +49,16 @@ def capture_agent(base: evaluate.Agent, gain: float, eta: float) -> evaluate.Age
 
 
 def main(episodes: int = 64, out: str = "docs/eval/sim1_capture_heuristic.json", gains: str = "1,3",
-         action_bound: str = "") -> None:
+         action_bound: str = "", *env_overrides: str) -> None:
+    scenario_overrides = {}
+    for kv in env_overrides:
+        key, sep, value = kv.partition("=")
+        if not sep or not key:
+            raise ValueError(f"env override {kv!r}: expected KEY=VALUE")
+        try:
+            scenario_overrides[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError) as e:
+            raise ValueError(f"env override {kv!r}: {value!r} is not a Python literal") from e
     ccfg = controller.default_controller_config(load_robot())
     eta = ccfg.eta
     nominal = evaluate.nominal_agent("approach3")
@@ -57,8 +70,10 @@ def main(episodes: int = 64, out: str = "docs/eval/sim1_capture_heuristic.json",
                                                                                action_bound=float(action_bound)))
     agents = [nominal] + [capture_agent(rule_base, float(g), eta) for g in gains.split(",")]
     result = {"episodes": episodes, "scenario": "sim1", "eta": eta,
-              "action_bound": rule_base.env_cfg.action_bound, "modes": {}}
-    for mode, overrides in (("terminate", {}), ("keep-walking", {"terminate_on_mpc_failure": False})):
+              "action_bound": rule_base.env_cfg.action_bound, "env_overrides": scenario_overrides,
+              "modes": {}}
+    for mode, mode_overrides in (("terminate", {}), ("keep-walking", {"terminate_on_mpc_failure": False})):
+        overrides = {**scenario_overrides, **mode_overrides}
         rows = result["modes"][mode] = {}
         for agent in agents:
             # the rule's action_bound reaches the env through the agent's own env_cfg
@@ -76,4 +91,4 @@ def main(episodes: int = 64, out: str = "docs/eval/sim1_capture_heuristic.json",
 
 
 if __name__ == "__main__":
-    main(*(int(sys.argv[1]),) if len(sys.argv) > 1 else (), *sys.argv[2:5])
+    main(*(int(sys.argv[1]),) if len(sys.argv) > 1 else (), *sys.argv[2:])
