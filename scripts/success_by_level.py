@@ -9,7 +9,10 @@ Each level runs the straight plan with that level's sampled disturbances (slope 
 the nominal controller and every agent the same slopes and pushes.
 
 Usage: python scripts/success_by_level.py [episodes] [levels, e.g. 0,5,10] [out.json] [run folder]
-(no run folder = the nominal IS-MPC)
+           [deterministic|sampled]
+(no run folder = the nominal IS-MPC). `sampled` draws the agent's actions from its policy
+distribution, as in training (the hybrid's gate then opens with probability p(act)),
+instead of the deterministic mode; the draws follow the seed, so a re-run repeats them.
 """
 
 from __future__ import annotations
@@ -21,8 +24,14 @@ from hrp4_mjx import evaluate
 
 
 def main(episodes: int = 32, levels: str = "0,5,10,15,20",
-         out: str = "docs/eval/nominal_by_level.json", run: str | None = None) -> None:
-    agent = evaluate.load_agent(run) if run else evaluate.nominal_agent("approach3")
+         out: str = "docs/eval/nominal_by_level.json", run: str | None = None,
+         actions: str = "deterministic") -> None:
+    if actions not in ("deterministic", "sampled"):
+        raise ValueError(f"actions = {actions!r}: choose 'deterministic' or 'sampled'")
+    if actions == "sampled" and not run:
+        raise ValueError("actions = 'sampled' needs a run folder (the nominal controller does not act)")
+    agent = (evaluate.load_agent(run, deterministic=actions == "deterministic") if run
+             else evaluate.nominal_agent("approach3"))
     rows = []
     for level in (int(v) for v in levels.split(",")):
         # sim1's plan and pushes, the curriculum's sampled slope at this level
@@ -38,8 +47,8 @@ def main(episodes: int = 32, levels: str = "0,5,10,15,20",
         rows.append(row)
         print(json.dumps(row), flush=True)
     with open(out, "w") as f:
-        json.dump({"agent": agent.name, "plan": "straight", "rows": rows}, f, indent=2)
+        json.dump({"agent": agent.name, "plan": "straight", "actions": actions, "rows": rows}, f, indent=2)
 
 
 if __name__ == "__main__":
-    main(*(int(sys.argv[1]),) if len(sys.argv) > 1 else (), *sys.argv[2:5])
+    main(*(int(sys.argv[1]),) if len(sys.argv) > 1 else (), *sys.argv[2:6])
