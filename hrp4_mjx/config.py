@@ -10,6 +10,16 @@ import dataclasses
 import math
 
 
+# Step timings (ticks of dt_s) as ControllerConfig overrides. "reference": the reference
+# CPU controller's (the ControllerConfig defaults, which `eval walk` compares against);
+# "report": the report's experiments (its section 4 and its code), the RL environment's
+# default. The initial double support is 2 (ss + ds) in both.
+STEP_TIMINGS = {
+    "reference": dict(ss_ticks=70, ds_ticks=30, horizon=100),
+    "report": dict(ss_ticks=40, ds_ticks=30, horizon=150),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class ControllerConfig:
     """Static controller parameters (SI units; ticks are control ticks of dt_s)."""

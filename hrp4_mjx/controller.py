@@ -39,6 +39,11 @@ class ControllerState:
     mpc_warm: ismpc.IsmpcWarmStart
     zmp_measured: jax.Array  # (3,) last valid ZMP measurement (held while airborne)
     zmp_vel_command: jax.Array  # (3,) last MPC input (the Kalman filter's input)
+    # (3,) the true gravity vector, m/s^2, as the robot's estimator knows it (IMU): on a
+    # slope the floor-frame gravity g' (disturbances.tilted_gravity). The whole-body ID
+    # compensates it exactly; the IS-MPC's LIP and the residual observer keep vertical
+    # gravity (report 1.5.2, 4.3): the slope is the LIP's model error, not the ID's.
+    gravity: jax.Array
 
 
 @struct.dataclass
@@ -114,8 +119,16 @@ def build_plan(ctrl: Controller, spec) -> plan_lib.Plan:
     return plan_lib.build_plan(spec, ctrl.robot.init_left_sole, ctrl.robot.init_right_sole, ctrl.cfg)
 
 
-def init_walker(ctrl: Controller, plan: plan_lib.Plan) -> WalkerState:
-    """Robot at its initial posture, estimator at the measured state, cold MPC."""
+def model_gravity(ctrl: Controller) -> np.ndarray:
+    """(3,) the model's own gravity (the physics' vertical g), float32."""
+    return np.asarray(ctrl.robot.mj_model.opt.gravity, np.float32)
+
+
+def init_walker(ctrl: Controller, plan: plan_lib.Plan, gravity=None) -> WalkerState:
+    """Robot at its initial posture, estimator at the measured state, cold MPC.
+
+    gravity: (3,) the true gravity the controller compensates (default: the model's own,
+    vertical); on a slope pass `disturbances.tilted_gravity` of it."""
     robot = ctrl.robot
     data = mjx.make_data(robot.mj_model)
     data = data.replace(qpos=jnp.asarray(robot.init_qpos, data.qpos.dtype))
@@ -129,6 +142,7 @@ def init_walker(ctrl: Controller, plan: plan_lib.Plan) -> WalkerState:
         mpc_warm=ismpc.init_warm_start(ctrl.mpc),
         zmp_measured=zmp,
         zmp_vel_command=jnp.zeros(3, jnp.float32),
+        gravity=jnp.asarray(model_gravity(ctrl) if gravity is None else gravity, jnp.float32),
     )
     return WalkerState(data=data, controller=controller)
 
@@ -258,11 +272,23 @@ def _prepare(ctrl: Controller, state: WalkerState) -> TickTrace:
     contact_jac = jnp.einsum("fij,fjn->fin", _sole_frame(meas.sole_rot), meas.sole_jac,
                              precision=HIGHEST)
     problem = wbc.IdProblem(
-        mass_matrix=meas.mass_matrix, bias=meas.bias, task_jac=task_jac, task_acc=task_acc,
-        task_weight=task_weight, contact_jac=contact_jac, contact_active=contact_active)
+        mass_matrix=meas.mass_matrix, bias=gravity_aware_bias(ctrl, meas, cs.gravity),
+        task_jac=task_jac, task_acc=task_acc, task_weight=task_weight, contact_jac=contact_jac,
+        contact_active=contact_active)
     return TickTrace(data=data, meas=meas, mpc_x0=kalman.mean, mpc_centres=centres,
                      mpc_warm_in=cs.mpc_warm, zmp=zmp, kalman=kalman, timing=timing,
                      mpc_out=mpc_out, mpc_warm=mpc_warm, problem=problem)
+
+
+def gravity_aware_bias(ctrl: Controller, meas: kinematics.Measurement, gravity: jax.Array) -> jax.Array:
+    """(nv,) the ID's bias forces under the true gravity `gravity` instead of the model's.
+
+    MuJoCo's qfrc_bias holds -sum_i J_i^T m_i g for the model's g. Gravity is uniform, so
+    replacing g by g' changes it by -sum_i J_i^T m_i (g' - g) = -M J_com^T (g' - g), with
+    J_com the whole-robot CoM Jacobian and M the total mass: one (3, nv) product. On flat
+    ground g' - g is exactly 0 and the bias is unchanged bit for bit."""
+    delta = gravity - jnp.asarray(model_gravity(ctrl))
+    return meas.bias - ctrl.robot.total_mass * jnp.dot(delta, meas.com_jac, precision=HIGHEST)
 
 
 def id_problem(ctrl: Controller, state: WalkerState) -> wbc.IdProblem:

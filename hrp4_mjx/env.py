@@ -5,8 +5,9 @@ ticks run in a lax.scan (controller.py) under the episode's disturbances (pushes
 slope); the observation is eq. (5)'s 27-vector, the reward eq. (6)-(13) (+ eq. 18 for
 approach 4), every term logged in `metrics['reward/<name>']`.
 
-Episodes end by termination (IS-MPC not converged, ID infeasible, feet collision, fall,
-non-finite state) or truncation (plan complete: step index >= plan length - 3; or
+Episodes end by termination, decided by the physics as in the report's code (ID
+infeasible, feet collision, fall, non-finite state; IS-MPC not converged only with
+`terminate_on_mpc_failure`, otherwise it is a metric) or truncation (plan complete: step index >= plan length - 3; or
 `max_agent_steps`). The environment resets ITSELF when an episode ends: the returned
 state is the first state of a fresh episode (new plan from the curriculum, new slope,
 new randomness, the whole controller state re-initialised), with `done` = 1 and
@@ -35,6 +36,7 @@ from brax.envs.wrappers.training import VmapWrapper
 from hrp4_mjx import controller as ctl
 from hrp4_mjx import curriculum, displacement, disturbances, kinematics, residual, rewards, walk
 from hrp4_mjx import plan as plan_lib
+from hrp4_mjx.config import STEP_TIMINGS
 from hrp4_mjx.env_config import EnvConfig
 from hrp4_mjx.robot import load_robot
 
@@ -78,10 +80,18 @@ class HRP4Env(Env):
     def __init__(self, cfg: EnvConfig | None = None, controller: ctl.Controller | None = None,
                  desired_angular_momentum: np.ndarray | None = None):
         self.cfg = cfg or EnvConfig()
-        self.ctrl = controller or ctl.make_controller(load_robot(self.cfg.robot))
+        timing = STEP_TIMINGS[self.cfg.step_timing]
+        if controller is None:
+            robot = load_robot(self.cfg.robot)
+            controller = ctl.make_controller(robot, ctl.default_controller_config(robot, **timing))
+        self.ctrl = controller
         if self.ctrl.robot.name != self.cfg.robot:
             raise ValueError(f"EnvConfig.robot = {self.cfg.robot!r} but the controller walks "
                              f"{self.ctrl.robot.name!r}")
+        mismatch = {k: getattr(self.ctrl.cfg, k) for k, v in timing.items() if getattr(self.ctrl.cfg, k) != v}
+        if mismatch:
+            raise ValueError(f"EnvConfig.step_timing = {self.cfg.step_timing!r} is {timing} but the "
+                             f"controller's config has {mismatch}")
         # the anti-collision box from the robot's sole where not given
         sole_length, sole_width = self.ctrl.robot.sole_size
         self.cfg = dataclasses.replace(
@@ -196,7 +206,8 @@ class HRP4Env(Env):
         m.update({f"termination/{r}": jnp.zeros(()) for r in REASONS})
         m.update({"level": jnp.zeros(()), "plan_completed": jnp.zeros(()), "pushes": jnp.zeros(()),
                   "displacement_norm": jnp.zeros(()), "com_vel_error": jnp.zeros(()),
-                  "intervened": jnp.zeros(()), "residual_flagged": jnp.zeros(())})
+                  "intervened": jnp.zeros(()), "residual_flagged": jnp.zeros(()),
+                  "mpc/failed_ticks": jnp.zeros(()), "mpc/max_primal_residual": jnp.zeros(())})
         return m
 
     # ---- observation ------------------------------------------------------------------
@@ -269,10 +280,13 @@ class HRP4Env(Env):
         # the reward's a (eq. 8-9) is the agent's action before the remaining-swing scaling
         # (eq. 8 penalises it more as the swing ends; the scaled one would vanish there)
         applied = jnp.clip(delta, -cfg.action_bound, cfg.action_bound) * gate
-        walker = walker.replace(controller=cs.replace(plan=new_plan))
+        # the controller knows the true gravity (the slope), not the pushes
+        walker = walker.replace(controller=cs.replace(plan=new_plan, gravity=self._known_gravity(info["slope"])))
 
         # --- disturbances for this agent step ---
         info = self._maybe_push(info, k_push, timing)
+        # a push (random or forced by an evaluation) starts when its full duration is loaded
+        push_onset = info["push_ticks_left"] == cfg.push_ticks
         slope_w = disturbances.slope_wrench(robot, ccfg.g, info["slope"][0], info["slope"][1])
         push_force = info["push_force"]
         push_torque = jnp.cross(info["push_offset"], push_force)
@@ -359,7 +373,10 @@ class HRP4Env(Env):
         # the episode, success (0/1), pushes received
         metrics.update({"level": jnp.where(done, cur.level, 0).astype(jnp.float32),
                         "plan_completed": completed.astype(jnp.float32),
-                        "pushes": (info["push_ticks_left"] > 0).astype(jnp.float32),
+                        "pushes": push_onset.astype(jnp.float32),
+                        # IS-MPC status (an episode end only with terminate_on_mpc_failure)
+                        "mpc/failed_ticks": jnp.sum(~tinfo.mpc_converged).astype(jnp.float32),
+                        "mpc/max_primal_residual": jnp.nan_to_num(jnp.max(tinfo.mpc_primal_residual)),
                         "displacement_norm": jnp.linalg.norm(disp_info.applied_first[:2]),
                         "com_vel_error": jnp.nan_to_num(jnp.linalg.norm(com_vel[:2] - vref_world[:2])),
                         "intervened": gate * (jnp.max(jnp.abs(delta)) > 0),
@@ -378,7 +395,8 @@ class HRP4Env(Env):
         trace = {"com_pos": tinfo.com_pos, "zmp": tinfo.zmp_measured, "residual": res_r,
                  "residual_flag": res_flag, "push_active": push_active, "push_point": push_point,
                  "push_force": push_force, "xi": xi, "acted": metrics["intervened"],
-                 "step_index": timing.index, "qpos": qpos,
+                 "step_index": timing.index, "qpos": qpos, "mpc_converged": tinfo.mpc_converged,
+                 "mpc_primal_residual": tinfo.mpc_primal_residual,
                  # approach 4: e_L = |L - L_des| (x, y) about the support sole (0 otherwise)
                  "ang_mom_error": jnp.linalg.norm(l_now[:2] - l_des[:2])}
         out = State(pipeline_state=walker, obs=stack, reward=reward, done=done.astype(jnp.float32),
@@ -412,6 +430,13 @@ class HRP4Env(Env):
         return state.replace(pipeline_state=walker, obs=obs, info=new_info)
 
     # ---- helpers ------------------------------------------------------------------------
+    def _known_gravity(self, slope):
+        """(3,) the gravity the controller compensates: the slope's g', or vertical for a
+        blind ID (EnvConfig.id_knows_slope off)."""
+        if not self.cfg.id_knows_slope:
+            return jnp.asarray(ctl.model_gravity(self.ctrl))
+        return disturbances.tilted_gravity(self.ctrl.cfg.g, slope[0], slope[1]).astype(jnp.float32)
+
     def _maybe_push(self, info, key, timing):
         """Start a push with push_probability if none is active (body: torso, base, or the
         swing foot, the latter only in single support); force horizontal, random direction."""

@@ -17,6 +17,14 @@ VALIDATION_PLANS = ("validation", "diagonal", "sine")  # never drawn in training
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     robot: str = "hrp4"  # hrp4_mjx.robots.ROBOTS
+    # the controller's step timing, a name in config.STEP_TIMINGS: "report" (single support
+    # 40 ticks, double support 30, IS-MPC preview 150: the report's experiments) or
+    # "reference" (70 / 30 / 100: the reference CPU controller)
+    step_timing: str = "report"
+    # True: the whole-body ID compensates the slope's gravity exactly, as the report's does
+    # (its simulator's gravity is the tilted one); only the IS-MPC's LIP assumes vertical
+    # gravity. False: a blind ID that assumes vertical gravity on a slope
+    id_knows_slope: bool = True
 
     # --- agent step --------------------------------------------------------------
     ticks_per_step: int = 10  # K control ticks per agent step (the report's MPC-frequency)
@@ -63,11 +71,12 @@ class EnvConfig:
     terminated_penalty: float = -300.0
     penalty_mpc_inaccurate: float = 1.0
     penalty_mpc_max_iters: float = 0.5
-    # True (DESIGN): an IS-MPC failure ends the episode. False: the controller keeps
-    # walking on the ADMM's best iterate (ZMP plan outside its box) and only the physics
-    # ends it (a fall, an infeasible ID, a collision); the MPC failure is then neither a
-    # termination nor penalised. For experiments on the failure definition.
-    terminate_on_mpc_failure: bool = True
+    # False (the report's code: its IS-MPC solver never raises): the controller keeps
+    # walking on the ADMM's iterate (ZMP plan outside its box) and only the physics ends an
+    # episode (a fall, an infeasible ID, a feet collision, a non-finite state); the IS-MPC's
+    # status stays in the metrics (`mpc/failed_ticks`) and the evaluation trace. True: an
+    # IS-MPC failure ends the episode, with the penalties below.
+    terminate_on_mpc_failure: bool = False
     penalty_id_infeasible: float = 3.0
     penalty_feet_collision: float = 5.0
     penalty_fall: float = 1.0  # falls / non-finite state (not in eq. 7: counted as MPC failure)
@@ -81,7 +90,7 @@ class EnvConfig:
     push_probability: float = 0.03  # per agent step
     push_force_min: float = 50.0  # N (full range; scaled by the curriculum)
     push_force_max: float = 150.0
-    push_ticks: int = 10  # duration of a push
+    push_ticks: int = 1  # duration of a push, control ticks (the report's: one 10 ms physics step)
     push_offset_min: float = 0.001  # m, random offset from the body CoM
     push_offset_max: float = 0.05
     slope_min: float = 0.06  # rad x level x 0.01 (seed code)
@@ -161,6 +170,10 @@ def _validate(cfg: EnvConfig) -> None:
     from hrp4_mjx.plan import NAMED_PLANS  # local: plan imports nothing from here
     from hrp4_mjx.robots import ROBOTS
 
+    from hrp4_mjx.config import STEP_TIMINGS
+
+    if cfg.step_timing not in STEP_TIMINGS:
+        fail("step_timing", f"unknown step timing; choose one of {sorted(STEP_TIMINGS)}")
     if cfg.robot not in ROBOTS:
         fail("robot", f"unknown robot; choose one of {sorted(ROBOTS)}")
 

@@ -42,6 +42,9 @@ class WalkOptions:
     push_force: tuple = (0.0, 0.0, 0.0)  # N, world frame
     push_tick: int = 0
     push_ticks: int = 0  # duration; 0 = no push
+    # True: the whole-body ID compensates the slope's gravity exactly (the report's
+    # setting); False: the ID assumes vertical gravity, a blind controller on a slope
+    id_knows_slope: bool = True
     settle_ticks: int = 200
     chunk_ticks: int = 100
 
@@ -78,6 +81,14 @@ def make_disturbed_tick(ctrl: ctl.Controller, opts: WalkOptions):
         return ctl.control_tick(ctrl, state)
 
     return tick
+
+
+def known_gravity(ctrl: ctl.Controller, opts: WalkOptions) -> np.ndarray:
+    """(3,) the gravity the controller compensates: the slope's g' if it knows the slope."""
+    if not opts.id_knows_slope:
+        return ctl.model_gravity(ctrl)
+    return np.asarray(disturbances.tilted_gravity(ctrl.cfg.g, np.deg2rad(opts.slope_x_deg),
+                                                  np.deg2rad(opts.slope_y_deg)), np.float32)
 
 
 def make_batched_chunk(ctrl: ctl.Controller, opts: WalkOptions, num_ticks: int):
@@ -119,7 +130,7 @@ def run_walk(ctrl: ctl.Controller, opts: WalkOptions, progress=None) -> dict:
     total = end_tick + opts.settle_ticks
     chunk_len = min(opts.chunk_ticks, total)
     num_chunks = -(-total // chunk_len)
-    state = ctl.init_walker(ctrl, plan)
+    state = ctl.init_walker(ctrl, plan, gravity=known_gravity(ctrl, opts))
     state = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (opts.num_envs,) + x.shape), state)
     chunk = make_batched_chunk(ctrl, opts, chunk_len)
 
