@@ -54,6 +54,12 @@ class ControllerConfig:
     mpc_admm_rho: float = 0.05
     mpc_admm_sigma: float = 1e-6
     mpc_admm_alpha: float = 1.6  # over-relaxation, in (0, 2)
+    # Soft ZMP box: the box rows cost (M/2) (m of violation)^2 instead of being hard (None),
+    # so an infeasible IS-MPC (after a strong push) still has a solution, the least-cost
+    # trade between leaving the box and the stability constraint (kept exact), and the
+    # ADMM iterate converges to it with bounded multipliers (qp.make_admm_qp). On feasible
+    # ticks it moves the ZMP plan by |multiplier| / M (docs/ismpc_infeasible.md).
+    mpc_box_soft_weight: float | None = None
     # "not converged" (the report's IS-MPC solver failure) when a residual exceeds these
     mpc_primal_tol: float = 1e-3  # m: ZMP outside its box
     mpc_dual_tol: float = 1e-2  # m/s: cost-gradient residual
@@ -123,6 +129,11 @@ class ControllerConfig:
                 isinstance(self.initial_ds_ticks, int) and self.initial_ds_ticks >= 1):
             raise ValueError("ControllerConfig.initial_ds_ticks must be None or an int >= 1, "
                              f"got {self.initial_ds_ticks!r}")
+        w = self.mpc_box_soft_weight
+        if w is not None and not (isinstance(w, (int, float)) and not isinstance(w, bool)
+                                  and math.isfinite(w) and w > 0):
+            raise ValueError(f"ControllerConfig.mpc_box_soft_weight must be None (hard box) or a "
+                             f"finite number > 0, got {w!r}")
         if not 0.0 < self.mpc_admm_alpha < 2.0:
             raise ValueError(
                 f"ControllerConfig.mpc_admm_alpha must be in (0, 2), got {self.mpc_admm_alpha!r}")

@@ -139,7 +139,8 @@ def make_ismpc(cfg: ControllerConfig) -> IsmpcSolver:
         raise AssertionError("e'(I - A^N) must be translation invariant in (c, zmp)")
     a = np.vstack([mats["box"], mats["stab_row"][None, :]])
     qp = qp_lib.make_admm_qp(mats["P"], a, eq_rows=(n,), rho=cfg.mpc_admm_rho,
-                             sigma=cfg.mpc_admm_sigma, alpha=cfg.mpc_admm_alpha)
+                             sigma=cfg.mpc_admm_sigma, alpha=cfg.mpc_admm_alpha,
+                             soft_weight=cfg.mpc_box_soft_weight)
     return IsmpcSolver(
         qp=qp, stab_coef=jnp.asarray(coef[:2], jnp.float32),
         rest_offset=jnp.asarray([0.0, 0.0, cfg.g / cfg.eta**2], jnp.float32),

@@ -22,7 +22,8 @@ may also carry leading batch dimensions (e.g. 3 axes sharing one P, A), which tu
 mat-vecs into one GEMM. Differentiable by unrolling (the only non-linearity is a clip).
 
 Residuals follow OSQP, in the units of the original (unscaled, un-reduced) problem:
-primal = ||A x - z||_inf (z in [l, u] is ADMM's constraint copy), dual =
+primal = ||A x - z||_inf (z in [l, u] is ADMM's constraint copy; with soft rows, also the
+largest violation of [l, u] by A x), dual =
 ||P x + q + A'y||_inf. Equality rows have z = b, and their multipliers are recovered by
 least squares from stationarity, so the dual residual is the reduced-gradient residual.
 """
@@ -56,6 +57,9 @@ class AdmmQP:
     d_scale: jax.Array  # (n_r,) Ruiz variable scaling D (v = D v_bar)
     e_scale: jax.Array  # (m_i,) Ruiz row scaling E (z_bar = E z)
     rho: jax.Array  # (m_i,) ADMM penalty per (scaled) inequality row
+    # (m_i,) soft rows: rho / (rho + mu), mu the row's scaled violation weight; None: every
+    # inequality row is hard (the plain OSQP iteration, unchanged)
+    soft_keep: jax.Array | None
     cost_scale: float = struct.field(pytree_node=False)  # Ruiz cost scaling c
     sigma: float = struct.field(pytree_node=False)
     alpha: float = struct.field(pytree_node=False)  # over-relaxation
@@ -106,8 +110,21 @@ def _ruiz(p: np.ndarray, a: np.ndarray, iters: int) -> tuple[np.ndarray, np.ndar
     return d, e, c
 
 
-def make_admm_qp(p, a, *, eq_rows=(), rho=0.1, sigma=1e-6, alpha=1.6, ruiz_iters=10) -> AdmmQP:
+def make_admm_qp(p, a, *, eq_rows=(), rho=0.1, sigma=1e-6, alpha=1.6, ruiz_iters=10,
+                 soft_weight=None) -> AdmmQP:
     """Builds the constant solver data (numpy float64, once).
+
+    With `soft_weight` (M > 0, scalar or (m_i,), in the units of the original problem) the
+    inequality rows are soft: the QP solved is
+
+        minimise 0.5 x'P x + q'x + sum_i (M_i / 2) dist(a_i x, [l_i, u_i])^2
+
+    (equivalently, slacks s with l - s <= A x <= u + s at the cost (M/2)||s||^2). It is
+    feasible whatever the bounds, so the iterate converges and the multipliers stay
+    bounded (|y_i| = M_i dist_i) where a hard infeasible QP lets them grow without bound.
+    In ADMM only the z-update changes: the projection on the box becomes the prox of the
+    soft penalty, z = clip(v) + (v - clip(v)) rho / (rho + mu), mu = c M / E^2 in the
+    equilibrated coordinates. Equality rows stay exact.
 
     Args:
       p: (n, n) positive semi-definite Hessian (positive definite on null(A_eq) is what
@@ -148,6 +165,14 @@ def make_admm_qp(p, a, *, eq_rows=(), rho=0.1, sigma=1e-6, alpha=1.6, ruiz_iters
     if np.any(rho_v <= 0):
         raise ValueError("rho must be > 0")
 
+    if soft_weight is None:
+        soft_keep = None
+    else:
+        mu = np.broadcast_to(np.asarray(soft_weight, np.float64), (m_i,))
+        if not np.all(np.isfinite(mu) & (mu > 0)):
+            raise ValueError(f"soft_weight must be finite and > 0, got {soft_weight!r}")
+        soft_keep = rho_v / (rho_v + c * mu / (e * e))
+
     k_inv = np.linalg.inv(p_s + sigma * np.eye(n_r) + a_s.T @ (rho_v[:, None] * a_s))
     # [v_tilde; z_tilde] = [K^-1; A K^-1] (sigma v - q + A'w), w = rho z - y. In row-vector
     # form [v, w] @ step - q @ q_step, so batched iterates multiply from the left.
@@ -160,6 +185,7 @@ def make_admm_qp(p, a, *, eq_rows=(), rho=0.1, sigma=1e-6, alpha=1.6, ruiz_iters
         p=f32(p), a=f32(a), eq_pinv=f32(eq_pinv), basis=f32(basis * d[None, :]),
         a_in=f32(a_in), eq_mult=f32(eq_mult), step=f32(step), q_step=f32(q_step),
         d_scale=f32(d), e_scale=f32(e), cost_scale=float(c), rho=f32(rho_v),
+        soft_keep=None if soft_keep is None else f32(soft_keep),
         sigma=float(sigma), alpha=float(alpha), eq_rows=eq_rows, in_rows=in_rows)
 
 
@@ -211,7 +237,10 @@ def solve(qp: AdmmQP, q, lower, upper, warm: AdmmState, iters: int) -> tuple[Adm
         v_t, z_t = out[..., :n_r], out[..., n_r:]
         v = alpha * v_t + (1.0 - alpha) * v
         z_r = alpha * z_t + (1.0 - alpha) * z
-        z_new = jnp.clip(z_r + y / rho, l_bar, u_bar)
+        target = z_r + y / rho
+        z_new = jnp.clip(target, l_bar, u_bar)
+        if qp.soft_keep is not None:  # prox of the soft box penalty
+            z_new = z_new + qp.soft_keep * (target - z_new)
         y = y + rho * (z_r - z_new)
         return (v, z_new, y), None
 
@@ -227,6 +256,12 @@ def solve(qp: AdmmQP, q, lower, upper, warm: AdmmState, iters: int) -> tuple[Adm
     grad = _mm(x, qp.p) + q + _mm(y, qp.a)  # P x + q + A_in' y_in
     y = y.at[..., eq].set(_mm(grad, qp.eq_mult.T))
     grad = grad + _mm(y[..., eq], qp.a[eq, :]) if eq else grad
-    info = AdmmInfo(primal_residual=jnp.max(jnp.abs(_mm(x, qp.a.T) - z), axis=-1),
-                    dual_residual=jnp.max(jnp.abs(grad), axis=-1))
+    ax = _mm(x, qp.a.T)
+    primal = jnp.max(jnp.abs(ax - z), axis=-1)
+    if qp.soft_keep is not None:
+        # soft rows: z may leave [l, u], so the status also reports how far A x does
+        # (hard rows: z is in [l, u], and this adds nothing)
+        over = jnp.maximum(ax[..., ineq] - upper[..., ineq], lower[..., ineq] - ax[..., ineq])
+        primal = jnp.maximum(primal, jnp.max(jnp.maximum(over, 0.0), axis=-1))
+    info = AdmmInfo(primal_residual=primal, dual_residual=jnp.max(jnp.abs(grad), axis=-1))
     return AdmmState(x=x, z=z, y=y), info

@@ -12,6 +12,7 @@ quadprog.
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +22,7 @@ import quadprog
 
 from hrp4_mjx import ismpc
 from hrp4_mjx import qp as qp_lib
-from hrp4_mjx.config import ControllerConfig
+from hrp4_mjx.config import STEP_TIMINGS, ControllerConfig
 
 CFG = ControllerConfig()
 N = CFG.horizon
@@ -390,3 +391,120 @@ if __name__ == "__main__":
 
     rhos = tuple(float(v) for v in sys.argv[1:]) or (CFG.mpc_admm_rho,)
     _report(rhos=rhos)
+
+
+# ---- infeasible ticks recorded from a real walk -------------------------------------------
+# scripts/record_ismpc_infeasible.py: HRP-4, the report's timing, a 700 N one-tick push on
+# the torso at tick 300; from tick ~309 no ZMP plan inside the boxes meets the stability
+# constraint, and the walk goes on (as in the environment) until the robot falls.
+INFEASIBLE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "ismpc_infeasible.npz")
+REPORT_CFG = ControllerConfig(**STEP_TIMINGS["report"])
+
+
+def _replay(cfg: ControllerConfig, cold_duals: bool = False):
+    """The recorded ticks through the solver, warm-started tick to tick as in the walk
+    (cold_duals: the multipliers restart from 0 on every tick). Returns per tick: u0 (3,),
+    com_acc (3,), primal residual, max |u|, max |y|, the finite flag, and the u, z of
+    every 15th tick for the oracle."""
+    rec = np.load(INFEASIBLE)
+    solver = ismpc.make_ismpc(cfg)
+
+    def run(x0s, centres):
+        def tick(warm, xs):
+            if cold_duals:
+                warm = warm.replace(y=jnp.zeros_like(warm.y))
+            out, warm = ismpc.solve_ismpc(solver, xs[0], xs[1], warm)
+            finite = jnp.all(jnp.isfinite(out.u)) & jnp.all(jnp.isfinite(warm.y)) & jnp.all(
+                jnp.isfinite(warm.z))
+            return warm, dict(u0=out.u[:, 0], com_acc=out.com_acc, primal=out.primal_residual,
+                              u_max=jnp.max(jnp.abs(out.u)), y_max=jnp.max(jnp.abs(warm.y)),
+                              finite=finite, u=out.u, zmp=out.zmp_traj,
+                              flagged=ismpc.not_converged(solver, out))
+        return jax.lax.scan(tick, ismpc.init_warm_start(solver), (x0s, centres))[1]
+
+    out = jax.jit(run)(jnp.asarray(rec["x0"]), jnp.asarray(rec["centres"]))
+    return jax.tree_util.tree_map(np.asarray, out), rec, solver
+
+
+def exact_soft_axis(cfg: ControllerConfig, solver, x0, zc, axis: int, weight: float):
+    """Exact float64 solution (quadprog) of one axis' IS-MPC QP with a soft ZMP box:
+    variables [u (N), s (N)], min 0.5 u'Pu + q'u + (M/2) s's, l - s <= box u <= h + s,
+    the stability row exact. Returns u (N,)."""
+    mats = ismpc.condensed_matrices(cfg)
+    n = cfg.horizon
+    q, lo, hi = (np.asarray(v, np.float64)[axis] for v in ismpc.qp_data(solver, x0, zc))
+    hess = np.zeros((2 * n, 2 * n))
+    hess[:n, :n] = mats["P"]
+    hess[n:, n:] = weight * np.eye(n)
+    eye = np.eye(n)
+    cons = np.vstack([np.hstack([mats["stab_row"], np.zeros(n)])[None],
+                      np.hstack([mats["box"], eye]), np.hstack([-mats["box"], eye])])
+    bounds = np.concatenate([[lo[n]], lo[:n], -hi[:n]])
+    return quadprog.solve_qp(hess, -np.concatenate([q, np.zeros(n)]), cons.T, bounds, meq=1)[0][:n]
+
+
+def test_recorded_ticks_are_infeasible():
+    """The recording holds what it claims: feasible ticks before the push, then a long
+    stretch where even the exact least-violation plan leaves the box (an LP)."""
+    from scipy.optimize import linprog
+
+    rec = np.load(INFEASIBLE)
+    solver = ismpc.make_ismpc(REPORT_CFG)
+    mats = ismpc.condensed_matrices(REPORT_CFG)
+    n = REPORT_CFG.horizon
+    violation = []
+    for t in (0, 60, 100, 140):
+        _, lo, hi = (np.asarray(v, np.float64) for v in ismpc.qp_data(solver, rec["x0"][t], rec["centres"][t]))
+        worst = 0.0
+        for ax in range(2):  # min d s.t. l - d <= box u <= h + d, stability exact
+            a_ub = np.vstack([np.hstack([mats["box"], -np.ones((n, 1))]),
+                              np.hstack([-mats["box"], -np.ones((n, 1))])])
+            res = linprog(np.r_[np.zeros(n), 1.0], A_ub=a_ub, b_ub=np.r_[hi[ax, :n], -lo[ax, :n]],
+                          A_eq=np.r_[mats["stab_row"], 0.0][None], b_eq=[lo[ax, n]],
+                          bounds=[(None, None)] * n + [(0, None)], method="highs")
+            worst = max(worst, res.x[-1])
+        violation.append(worst)
+    assert violation[0] < 1e-6
+    assert all(v > 0.02 for v in violation[1:]), violation
+
+
+def test_hard_box_iterate_on_infeasible_ticks_is_finite_and_usable():
+    """The shipped (hard-box) ADMM on 120 infeasible ticks: no NaN; the commands the
+    controller uses (u_0, the CoM acceleration) stay bounded, and the CoM acceleration
+    hardly depends on the multipliers, which grow with the violation (warm-started duals
+    vs duals restarted every tick)."""
+    out, rec, solver = _replay(REPORT_CFG)
+    cold, _, _ = _replay(REPORT_CFG, cold_duals=True)
+    infeasible = out["primal"] > REPORT_CFG.mpc_primal_tol
+    assert out["finite"].all() and cold["finite"].all()
+    assert infeasible.sum() >= 100 and out["flagged"][infeasible].all()
+    assert not out["flagged"][:20].any()  # before the push
+    assert np.abs(out["com_acc"][:, :2]).max() < 3.0  # m/s^2
+    assert np.abs(out["u0"][:, :2]).max() < 20.0  # m/s (the ZMP jumps at most 0.2 m a tick)
+    # the CoM acceleration the ID tracks hardly depends on them
+    diff = np.abs(out["com_acc"] - cold["com_acc"])
+    assert np.percentile(diff, 99) < 0.05 and diff.max() < 0.3, (np.percentile(diff, 99), diff.max())
+    print(f"\n[hard box, {infeasible.sum()} infeasible ticks] max |y| {out['y_max'].max():.2e}, "
+          f"max |u| {out['u_max'].max():.1f} m/s, max |u0| {np.abs(out['u0'][:, :2]).max():.2f} m/s, "
+          f"max |com_acc| {np.abs(out['com_acc'][:, :2]).max():.2f} m/s^2")
+
+
+@pytest.mark.parametrize("weight", [1e3, 1e4])
+def test_soft_box_matches_exact_soft_qp_on_infeasible_ticks(weight):
+    """With a soft ZMP box the same ticks have a solution: the ADMM iterate equals the exact
+    float64 solution of the soft-constrained QP, and its multipliers stay bounded by
+    weight x the violation."""
+    cfg = dataclasses.replace(REPORT_CFG, mpc_box_soft_weight=weight)
+    out, rec, solver = _replay(cfg)
+    assert out["finite"].all()
+    worst_u0 = worst_zmp = 0.0
+    for t in range(0, len(rec["x0"]), 15):
+        for ax in range(2):
+            u_ex = exact_soft_axis(cfg, solver, rec["x0"][t], rec["centres"][t], ax, weight)
+            z_ex = rec["x0"][t][ax, 2] + cfg.dt_s * np.cumsum(u_ex)
+            worst_u0 = max(worst_u0, abs(out["u0"][t, ax] - u_ex[0]))
+            worst_zmp = max(worst_zmp, np.abs(out["zmp"][t, ax] - z_ex).max())
+    print(f"\n[soft box M={weight:g}] |u0 - exact| max {worst_u0:.2e} m/s, |zmp - exact| max "
+          f"{worst_zmp:.2e} m, max |y| {out['y_max'].max():.1f}")
+    assert worst_u0 < 5e-4 and worst_zmp < 5e-5
+    assert out["y_max"].max() <= weight * (out["primal"].max() + 1e-3)
