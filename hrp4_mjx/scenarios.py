@@ -2,7 +2,10 @@
 
 Pushes as in the report: 50-150 N with 3% probability per agent step (full range: the
 curriculum is off and its level fixed where the push range is full), on the torso, the
-base or the swing foot. Slopes are gravity tilts (rad about x, about y).
+base or the swing foot, each lasting the env's `push_ticks` (default 1 tick = 10 ms, the
+report's one physics step). Slopes are gravity tilts (rad about x, about y), known to the
+whole-body ID (`EnvConfig.id_knows_slope`). Every scenario runs with the env's defaults
+otherwise: the report's step timing (40 / 30 / 150) and episodes ended by the physics.
 """
 
 from __future__ import annotations
