@@ -74,6 +74,13 @@ def terminal_reasons(cfg: EnvConfig, reasons: dict) -> dict:
     return out
 
 
+def make_env_controller(cfg: EnvConfig, robot=None) -> ctl.Controller:
+    """The controller an env of this config walks: its robot (loaded unless given) with the
+    config's step timing (config.STEP_TIMINGS[cfg.step_timing])."""
+    robot = robot or load_robot(cfg.robot)
+    return ctl.make_controller(robot, ctl.default_controller_config(robot, **STEP_TIMINGS[cfg.step_timing]))
+
+
 class HRP4Env(Env):
     """brax Env: obs (27,) [+6 for approach 4] x frame_stack; action (3,) [+xi] [+gate]."""
 
@@ -81,10 +88,7 @@ class HRP4Env(Env):
                  desired_angular_momentum: np.ndarray | None = None):
         self.cfg = cfg or EnvConfig()
         timing = STEP_TIMINGS[self.cfg.step_timing]
-        if controller is None:
-            robot = load_robot(self.cfg.robot)
-            controller = ctl.make_controller(robot, ctl.default_controller_config(robot, **timing))
-        self.ctrl = controller
+        self.ctrl = controller or make_env_controller(self.cfg)
         if self.ctrl.robot.name != self.cfg.robot:
             raise ValueError(f"EnvConfig.robot = {self.cfg.robot!r} but the controller walks "
                              f"{self.ctrl.robot.name!r}")

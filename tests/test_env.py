@@ -153,6 +153,22 @@ def test_config_rejects_bad_values():
         make_env_config("approach9")
     with pytest.raises(ValueError, match="terminate_on_mpc_failure = 1: must be True or False"):
         make_env_config(terminate_on_mpc_failure=1)
+    with pytest.raises(ValueError, match="step_timing"):
+        make_env_config(step_timing="fast")
+
+
+def test_env_defaults_are_the_reports_physics(env):
+    """One-tick pushes, the report's 40 / 30 / 150 timing, episodes ended by the physics,
+    an ID that knows the slope; a controller of another timing is refused."""
+    from hrp4_mjx import controller as ctl
+
+    assert env.cfg.push_ticks == 1 and not env.cfg.terminate_on_mpc_failure and env.cfg.id_knows_slope
+    c = env.ctrl.cfg
+    assert (c.ss_ticks, c.ds_ticks, c.horizon, c.first_step_ticks) == (40, 30, 150, 140)
+    with pytest.raises(ValueError, match="step_timing"):
+        HRP4Env(make_env_config(), controller=ctl.make_controller(load_robot()))
+    reference = HRP4Env(make_env_config(step_timing="reference"))
+    assert (reference.ctrl.cfg.ss_ticks, reference.ctrl.cfg.horizon) == (70, 100)
 
 
 @pytest.mark.parametrize("strict", [True, False])
@@ -174,11 +190,10 @@ def test_terminal_reasons(strict):
 def test_approach4_observation_carries_angular_momentum(tmp_path):
     """Approach 4: obs = eq. (5) + L about the support sole + L_des, looked up by time from
     a nominal batched run (computed here on a shortened pool and cached to disk)."""
-    from hrp4_mjx import controller as ctl
-    from hrp4_mjx.env import nominal_angular_momentum
+    from hrp4_mjx.env import make_env_controller, nominal_angular_momentum
 
     cfg = make_env_config("approach4_L", disturbances=False)
-    controller = ctl.make_controller(load_robot())
+    controller = make_env_controller(cfg)
     table = nominal_angular_momentum(controller, ("spot",), cache_dir=str(tmp_path))
     assert table.shape[0] == 1 and table.shape[2] == 3 and np.all(np.isfinite(table))
     # walking in place sways the CoM: |L| about the support sole is not zero, and bounded
@@ -193,3 +208,15 @@ def test_approach4_observation_carries_angular_momentum(tmp_path):
     obs = np.asarray(state.obs)
     np.testing.assert_allclose(obs[30:33], table[0, 10], atol=1e-5)  # L_des at tick 10
     assert np.all(np.isfinite(obs))
+
+
+def test_controller_knows_the_slope_unless_blind(env):
+    """The gravity the env hands the controller each agent step: the slope's g', or the
+    model's vertical gravity for a blind ID."""
+    from hrp4_mjx import controller as ctl
+
+    slope = jnp.asarray([0.05, -0.02])
+    np.testing.assert_allclose(np.asarray(env._known_gravity(slope)),
+                               np.asarray(disturbances.tilted_gravity(env.ctrl.cfg.g, 0.05, -0.02)), rtol=1e-6)
+    blind = HRP4Env(make_env_config("approach3", disturbances=False, id_knows_slope=False))
+    np.testing.assert_array_equal(np.asarray(blind._known_gravity(slope)), ctl.model_gravity(blind.ctrl))

@@ -136,9 +136,10 @@ def test_unknown_robot_is_rejected():
 
 
 def test_env_takes_the_robot_and_its_sole_box(talos):
-    from hrp4_mjx.env import HRP4Env
+    from hrp4_mjx.env import HRP4Env, make_env_controller
 
-    env = HRP4Env(make_env_config(robot="talos"), controller=ctl.make_controller(talos))
+    cfg = make_env_config(robot="talos")
+    env = HRP4Env(cfg, controller=make_env_controller(cfg, talos))
     assert (env.cfg.collision_box_x, env.cfg.collision_box_y) == (0.20, 0.17)
     assert env.ctrl.robot.name == "talos"
     hrp4 = HRP4Env(make_env_config())
