@@ -37,7 +37,7 @@ class ControllerConfig:
     # Initial double support (plan step 0) before the first swing. None: 2 (ss + ds), the
     # reference planner's. A footstep's effect on the IS-MPC stability constraint decays as
     # exp(-eta t) with the time t until the ZMP reaches it, so the first footstep an agent
-    # can move matters only once this phase is nearly over (docs/sim3_learnability.md).
+    # can move matters only once this phase is nearly over.
     initial_ds_ticks: int | None = None
     dt_s: float = 0.01  # control tick = physics step
     horizon: int = 100  # IS-MPC preview N (ticks)

@@ -58,10 +58,11 @@ class EnvConfig:
     use_ang_mom_reward: bool = False
     w_footstep: float = 10.0
     sigma_footstep: float = 0.15  # r_fs1: feet too close
-    # r_fs1's own weight; None = w_footstep (eq. 12 has one w_f for both terms). r_fs1 still
-    # pays +2 to +4 per agent step for lengthening a nominal step by 0.1 m, which trained
-    # agents exploit (docs/evaluation.md); 0 leaves the feet_collision termination alone to
-    # keep the feet apart
+    # r_fs1's own weight; None = w_footstep (eq. 12 has one w_f for both terms). At the
+    # nominal step lengths (0.2-0.3 m) r_fs1 is still -9.3 to -7.0 per agent step, so
+    # lengthening a step by 0.1 m pays +2 to +4 per agent step (eq. 12 by hand), a reward
+    # agents can learn to chase; 0 leaves the feet_collision termination alone to keep the
+    # feet apart
     w_footstep_close: float | None = None
     sigma_footstep_bonus: float = 0.2  # r_fs2: close to the original footstep
     use_footstep_bonus: bool = True

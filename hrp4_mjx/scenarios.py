@@ -14,6 +14,13 @@ import math
 
 from hrp4_mjx.env_config import EnvConfig, make_env_config
 
+# Sim 3's slope (deg about x, about y), and the factor that makes it `sim3_hard`: the
+# smallest scale on the grid 1.1, 1.2, ... at which the nominal controller fails at least
+# 90% of Sim 3's episodes (256 episodes per scale; docs/report_physics.md). It is the
+# scenario where a footstep policy must show what it adds.
+SIM3_SLOPE_DEG = (3.0, 1.0)
+SIM3_HARD_SCALE = 1.2
+
 _PUSHES = dict(disturbances=True, push_probability=0.03, push_force_min=50.0, push_force_max=150.0,
                curriculum=False, start_level=EnvConfig.force_full_level)
 _FLAT = dict(fixed_slope_x=0.0, fixed_slope_y=0.0)
@@ -22,8 +29,11 @@ _NO_PUSHES = dict(push_probability=0.0)
 SCENARIOS = {
     "sim1": dict(eval_plan="straight", **_PUSHES, **_FLAT),
     "sim2": dict(eval_plan="spot", **_PUSHES, **_FLAT),
-    "sim3": dict(eval_plan="straight", **_PUSHES, fixed_slope_x=math.radians(3.0),
-                 fixed_slope_y=math.radians(1.0)),
+    "sim3": dict(eval_plan="straight", **_PUSHES, fixed_slope_x=math.radians(SIM3_SLOPE_DEG[0]),
+                 fixed_slope_y=math.radians(SIM3_SLOPE_DEG[1])),
+    "sim3_hard": dict(eval_plan="straight", **_PUSHES,
+                      fixed_slope_x=math.radians(SIM3_HARD_SCALE * SIM3_SLOPE_DEG[0]),
+                      fixed_slope_y=math.radians(SIM3_HARD_SCALE * SIM3_SLOPE_DEG[1])),
     "sim4": dict(eval_plan="validation", **_PUSHES, **_FLAT),
     "sim5_pushes": dict(eval_plan="validation", anti_collision=True, **_PUSHES, **_FLAT),
     "sim5_slope": dict(eval_plan="validation", anti_collision=True, **{**_PUSHES, **_NO_PUSHES},

@@ -6,6 +6,7 @@ One job per call (run several side by side on one GPU: compiles are CPU-bound):
   python scripts/nominal_physics.py slope --out DIR [--angles 0:8:0.5] [--set id_knows_slope=false]
   python scripts/nominal_physics.py push --out DIR [--forces 0:1000:50] [--episodes 5]
   python scripts/nominal_physics.py sim3-scale --scale 1.5 --out DIR [--episodes 256]
+  python scripts/nominal_physics.py table --out DIR     (markdown tables of DIR's results)
 
 `sim3-scale` walks Sim 3 (its plan and pushes, the same seeds) on the slope 3 deg about x
 plus 1 deg about y multiplied by --scale: the search for `sim3_hard`, the smallest scale
@@ -45,7 +46,7 @@ def _value(text: str):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("job", choices=("scenario", "slope", "push", "sim3-scale"))
+    parser.add_argument("job", choices=("scenario", "slope", "push", "sim3-scale", "table"))
     parser.add_argument("--out", required=True)
     parser.add_argument("--scenario", default="sim1")
     parser.add_argument("--episodes", type=int, default=None,
@@ -63,6 +64,9 @@ def main(argv=None) -> int:
         key, value = item.split("=", 1)
         overrides[key] = _value(value)
 
+    if args.job == "table":
+        print(tables(args.out))
+        return 0
     from hrp4_mjx import evaluate
 
     agent = evaluate.nominal_agent()
@@ -100,6 +104,52 @@ def main(argv=None) -> int:
                if k in result}
     print(json.dumps({"file": name, **summary}))
     return 0
+
+
+def _pct(m) -> str:
+    lo, hi = m["success_rate_ci95"]
+    return f"{100 * m['success_rate']:.1f}% | {100 * lo:.1f}-{100 * hi:.1f}%"
+
+
+def _reasons(m) -> str:
+    falls = {k: v for k, v in m["falls_by_reason"].items() if v}
+    return ", ".join(f"{k} {v}" for k, v in sorted(falls.items(), key=lambda kv: -kv[1])) or "-"
+
+
+def tables(folder: str) -> str:
+    """Markdown tables of every result JSON in `folder` (scenarios, Sim 3 scaled, sweeps)."""
+    import glob
+
+    results = []
+    for path in sorted(glob.glob(os.path.join(folder, "*.json"))):
+        with open(path) as f:
+            results.append((os.path.basename(path), json.load(f)))
+    out = []
+    scen = [(n, m) for n, m in results if "scenario" in m and "sim3_scale" not in m]
+    if scen:
+        out += ["| scenario | episodes | success | 95% CI | ended by | device | file |", "|---|---:|---:|---|---|---|---|"]
+        out += [f"| `{m['scenario']}` | {m['episodes']} | {_pct(m)} | {_reasons(m)} | {m['device']} | {n} |"
+                for n, m in scen]
+        out.append("")
+    scaled = sorted([(m["sim3_scale"], n, m) for n, m in results if "sim3_scale" in m])
+    if scaled:
+        out += ["| Sim 3 slope x scale | about x / about y (deg) | episodes | success | 95% CI | ended by | device |",
+                "|---:|---|---:|---:|---|---|---|"]
+        out += [f"| {k:g} | {3 * k:g} / {k:g} | {m['episodes']} | {_pct(m)} | {_reasons(m)} | {m['device']} |"
+                for k, n, m in scaled]
+        out.append("")
+    for n, sw in results:
+        if sw.get("kind") not in ("slope", "push"):
+            continue
+        unit = sw["unit"]
+        lim = sw["limits"]
+        out += [f"{n} ({sw['kind']}, {sw['episodes_per_point']} episode(s) per point, overrides "
+                f"{sw.get('overrides') or '-'}, {sw['device']}): largest {unit} at which all / any "
+                "episodes succeed, every smaller grid value passing too",
+                "", "| direction | all | any |", "|---|---:|---:|"]
+        out += [f"| {d} | {v['all']:g} | {v['any']:g} |" for d, v in lim.items()]
+        out.append("")
+    return "\n".join(out)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,14 @@ def test_scenarios_match_the_report():
     assert sim3.eval_plan == "straight"
     assert math.degrees(sim3.fixed_slope_x) == pytest.approx(3.0)
     assert math.degrees(sim3.fixed_slope_y) == pytest.approx(1.0)
+    hard = scenario_config("sim3_hard")  # Sim 3 with its slope scaled up, nothing else changed
+    from hrp4_mjx.scenarios import SIM3_HARD_SCALE
+    assert SIM3_HARD_SCALE > 1.0
+    assert math.degrees(hard.fixed_slope_x) == pytest.approx(3.0 * SIM3_HARD_SCALE)
+    assert math.degrees(hard.fixed_slope_y) == pytest.approx(1.0 * SIM3_HARD_SCALE)
+    assert {k: v for k, v in vars(hard).items() if not k.startswith("fixed_slope")} == {
+        k: v for k, v in vars(sim3).items() if not k.startswith("fixed_slope")}
+    assert sim3.push_ticks == 1  # the report's one-step pushes
     for name in ("sim1", "sim2", "sim4", "sim5_pushes"):
         assert scenario_config(name).fixed_slope_x == 0.0
     assert scenario_config("sim5_pushes").anti_collision and scenario_config("sim5_slope").anti_collision
