@@ -1,5 +1,5 @@
 """Entry points: `python -m eval walk | bench | bench-env | scenario | sweep-slope | sweep-push
-| render | report`.
+| oracle | oracle-sweep-slope | oracle-sweep-push | render | report`.
 
 Thin: flags -> config -> library call -> files.
 """
@@ -52,8 +52,12 @@ def cmd_walk(args) -> int:
     opts = walk.WalkOptions(plan=args.plan, num_envs=args.num_envs, slope_x_deg=args.slope_x_deg,
                             slope_y_deg=args.slope_y_deg, push_body=args.push_body,
                             push_force=args.push_force, push_tick=args.push_tick,
-                            push_ticks=args.push_ticks, settle_ticks=args.settle_ticks)
-    ctrl = ctl.make_controller(load_robot(args.robot))
+                            push_ticks=args.push_ticks, settle_ticks=args.settle_ticks,
+                            id_knows_slope=not args.blind_id)
+    from hrp4_mjx.config import STEP_TIMINGS
+
+    robot = load_robot(args.robot)
+    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, **STEP_TIMINGS[args.timing]))
     ctl.build_plan(ctrl, opts.plan)  # validate before compiling anything
     os.makedirs(args.out, exist_ok=True)
 
@@ -204,6 +208,48 @@ def cmd_sweep(args) -> int:
     _save_sweeps(args.out, kind, sweeps,
                  f"maximum {kind} ({args.episodes} episodes per point, plan {args.plan})")
     print(json.dumps([{k: sw[k] for k in ("agent", "limits")} for sw in sweeps], indent=2))
+    return 0
+
+
+def cmd_oracle(args) -> int:
+    """Footstep-search oracle on a scenario's episodes or on a sweep's (hrp4_mjx/oracle.py)."""
+    from hrp4_mjx.oracle_config import SearchConfig
+
+    # every flag is checked before anything compiles (the search's before jax is imported)
+    search = SearchConfig(candidates=args.candidates, rounds=args.rounds, strategy=args.strategy,
+                          window=args.window, knot_every=args.knot_every, batch=args.batch,
+                          seed=args.search_seed, max_s=args.max_s)
+    import numpy as np
+
+    from hrp4_mjx import evaluate, oracle
+
+    evaluate.nominal_agent(args.approach)
+    overrides = {} if args.max_agent_steps is None else {"max_agent_steps": args.max_agent_steps}
+    if args.command == "oracle":
+        summary, res = oracle.oracle_scenario(args.scenario, args.episodes, seed=args.seed, search=search,
+                                              approach=args.approach, log=_log, **overrides)
+        sweeps = None
+    else:
+        if args.command == "oracle-sweep-slope":
+            grid = evaluate.slope_sweep_grid(args.angles, args.episodes)
+        else:
+            grid = evaluate.push_sweep_grid(args.forces, args.episodes, directions=args.directions,
+                                            push_step=args.push_step, body=args.body)
+        summary, sweeps, res = oracle.oracle_sweep(grid, plan=args.plan, seed=args.seed, search=search,
+                                                   approach=args.approach, log=_log, **overrides)
+    os.makedirs(args.out, exist_ok=True)
+    _write_json(os.path.join(args.out, "oracle.json"), summary)
+    # the best sequence found per episode (normalised env actions), to replay or render
+    np.savez_compressed(os.path.join(args.out, "best_actions.npz"), actions=res["actions"],
+                        oracle_success=res["success"], nominal_success=res["nominal_success"])
+    if sweeps is not None:
+        _save_sweeps(args.out, sweeps[0]["kind"], sweeps,
+                     f"oracle vs nominal: maximum {sweeps[0]['kind']} ({args.episodes} episodes per point)")
+    keys = ("scenario", "episodes", "nominal", "oracle", "improved_episodes", "wall_s", "device")
+    brief = {k: summary[k] for k in keys}
+    if sweeps is not None:
+        brief["limits"] = summary["limits"]
+    print(json.dumps(brief, indent=2))
     return 0
 
 
@@ -401,6 +447,11 @@ def main(argv=None) -> int:
     p.add_argument("--push-tick", type=int, default=0)
     p.add_argument("--push-ticks", type=int, default=0, help="push duration (0 = no push)")
     p.add_argument("--settle-ticks", type=int, default=200)
+    p.add_argument("--timing", choices=("reference", "report"), default="reference",
+                   help="step timing: the reference CPU controller's 70/30/100 ticks (single, double "
+                        "support, preview), which the walk table compares against, or the report's 40/30/150")
+    p.add_argument("--blind-id", action="store_true",
+                   help="the ID assumes vertical gravity on a slope (default: it knows the slope)")
     p.set_defaults(fn=cmd_walk)
 
     p = sub.add_parser("bench", help="control ticks/s vs batch size, with raw mjx.step")
@@ -419,7 +470,8 @@ def main(argv=None) -> int:
 
     p = sub.add_parser("scenario", help="success rate and the report's plots on a scenario")
     p.add_argument("--checkpoint", help="run folder of a trained agent (none = nominal IS-MPC)")
-    p.add_argument("--scenario", required=True, help="sim1 | sim2 | sim3 | sim4 | sim5_pushes | sim5_slope")
+    p.add_argument("--scenario", required=True,
+                   help="sim1 | sim2 | sim3 | sim3_hard | sim4 | sim5_pushes | sim5_slope")
     p.add_argument("--episodes", type=int, default=256)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--residual-gate", action="store_true",
@@ -437,13 +489,59 @@ def main(argv=None) -> int:
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", required=True)
         if name == "sweep-slope":
-            p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:1"), help="degrees")
+            p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:0.5"), help="degrees")
         else:
-            p.add_argument("--forces", type=_float_grid, default=_float_grid("0:300:25"), help="N")
+            p.add_argument("--forces", type=_float_grid, default=_float_grid("0:1000:50"),
+                           help="N, one-tick pushes (EnvConfig.push_ticks)")
             p.add_argument("--directions", type=int, default=8)
             p.add_argument("--push-step", type=int, default=40, help="agent step of the push")
             p.add_argument("--body", default="torso", help="torso | base")
         p.set_defaults(fn=cmd_sweep)
+
+    from hrp4_mjx.oracle_config import STRATEGIES, SearchConfig
+
+    for name, helptext in (("oracle", "footstep-search oracle: the most any footstep policy can do"),
+                           ("oracle-sweep-slope", "the oracle on sweep-slope's episodes (slope polygon)"),
+                           ("oracle-sweep-push", "the oracle on sweep-push's episodes (push polygon)")):
+        p = sub.add_parser(name, help=helptext, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        if name == "oracle":
+            p.add_argument("--scenario", required=True,
+                           help="sim1 | sim2 | sim3 | sim3_hard | sim4 | sim5_pushes | sim5_slope")
+            p.add_argument("--episodes", type=int, default=64,
+                           help="episodes 0..N-1 (episode e is the scenario command's episode e)")
+        else:
+            p.add_argument("--episodes", type=int, default=4, help="episodes per grid point")
+            p.add_argument("--plan", default="straight")
+            if name == "oracle-sweep-slope":
+                p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:0.5"), help="degrees")
+            else:
+                p.add_argument("--forces", type=_float_grid, default=_float_grid("0:1500:100"), help="N")
+                p.add_argument("--directions", type=int, default=8)
+                p.add_argument("--push-step", type=int, default=40, help="agent step of the push")
+                p.add_argument("--body", default="torso", help="torso | base")
+        d = SearchConfig()
+        p.add_argument("--approach", default="approach3",
+                       help="action layout searched (hrp4_mjx.env_config.APPROACHES)")
+        p.add_argument("--seed", type=int, default=0,
+                       help="the episodes' seed (as the scenario / sweep commands)")
+        p.add_argument("--candidates", type=int, default=d.candidates,
+                       help="action sequences per searched episode per round")
+        p.add_argument("--rounds", type=int, default=d.rounds,
+                       help="search rounds (stops early when every episode is completed)")
+        p.add_argument("--strategy", default=d.strategy, help=" | ".join(STRATEGIES))
+        p.add_argument("--window", type=int, default=d.window,
+                       help="agent steps perturbed before the best candidate's failure (window strategy)")
+        p.add_argument("--knot-every", type=int, default=d.knot_every,
+                       help="agent steps between perturbation knots")
+        p.add_argument("--batch", type=int, default=d.batch, help="envs per simulator call (memory bound)")
+        p.add_argument("--search-seed", type=int, default=d.seed, help="the search's own randomness")
+        p.add_argument("--max-s", type=float, default=d.max_s,
+                       help="wall-clock budget in s: no round starts after it (results are still written)")
+        p.add_argument("--max-agent-steps", type=int, default=None,
+                       help="cut episodes at this many agent steps (success = not terminated by then)")
+        p.add_argument("--out", required=True,
+                       help="folder: oracle.json, best_actions.npz (+ sweep_<kind>.json/png)")
+        p.set_defaults(fn=cmd_oracle)
 
     p = sub.add_parser("render", help="headless mp4 of one scenario episode (EGL / OSMesa)")
     p.add_argument("--checkpoint", help="run folder of a trained agent (none = nominal IS-MPC)")
@@ -459,11 +557,11 @@ def main(argv=None) -> int:
     p = sub.add_parser("report", help="every scenario table, sweep and figure, with an index page")
     p.add_argument("--runs", nargs="*", default=[], help="run folders of trained agents (nominal always)")
     p.add_argument("--scenarios", type=_name_list,
-                   default=_name_list("sim1,sim2,sim3,sim4,sim5_pushes,sim5_slope"))
+                   default=_name_list("sim1,sim2,sim3,sim3_hard,sim4,sim5_pushes,sim5_slope"))
     p.add_argument("--episodes", type=int, default=256)
     p.add_argument("--sweep-episodes", type=int, default=16, help="per sweep point (0: no sweeps)")
-    p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:1"))
-    p.add_argument("--forces", type=_float_grid, default=_float_grid("0:300:25"))
+    p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:0.5"))
+    p.add_argument("--forces", type=_float_grid, default=_float_grid("0:1000:50"))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--collect", action="store_true",
                    help="run nothing: rebuild the table and index from the results already under --out")

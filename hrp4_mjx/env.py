@@ -7,13 +7,14 @@ approach 4), every term logged in `metrics['reward/<name>']`.
 
 Episodes end by termination, decided by the physics as in the report's code (ID
 infeasible, feet collision, fall, non-finite state; IS-MPC not converged only with
-`terminate_on_mpc_failure`, otherwise it is a metric) or truncation (plan complete: step index >= plan length - 3; or
-`max_agent_steps`). The environment resets ITSELF when an episode ends: the returned
-state is the first state of a fresh episode (new plan from the curriculum, new slope,
-new randomness, the whole controller state re-initialised), with `done` = 1 and
-`info['truncation']` telling truncation from termination, exactly as brax's training
-loop expects. Do not put brax's AutoResetWrapper around it (that wrapper replays one
-cached initial state for every episode): use `wrap_for_training`.
+`terminate_on_mpc_failure`, otherwise it is a metric) or truncation (plan complete:
+step index >= plan length - 3; or `max_agent_steps`). The environment resets ITSELF
+when an episode ends: the returned state is the first state of a fresh episode (new
+plan from the curriculum, new slope, new randomness, the whole controller state
+re-initialised), with `done` = 1 and `info['truncation']` telling truncation from
+termination, exactly as brax's training loop expects. Do not put brax's AutoResetWrapper
+around it (that wrapper replays one cached initial state for every episode): use
+`wrap_for_training`.
 
 NaN containment: a robot whose state went non-finite is terminated and reset by the
 same `jnp.where`, its reward and observation are replaced by finite values first, so
@@ -285,7 +286,8 @@ class HRP4Env(Env):
         # (eq. 8 penalises it more as the swing ends; the scaled one would vanish there)
         applied = jnp.clip(delta, -cfg.action_bound, cfg.action_bound) * gate
         # the controller knows the true gravity (the slope), not the pushes
-        walker = walker.replace(controller=cs.replace(plan=new_plan, gravity=self._known_gravity(info["slope"])))
+        known = self._known_gravity(info["slope"])
+        walker = walker.replace(controller=cs.replace(plan=new_plan, gravity=known))
 
         # --- disturbances for this agent step ---
         info = self._maybe_push(info, k_push, timing)

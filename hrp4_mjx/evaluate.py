@@ -175,40 +175,26 @@ def _init_detect():
                 quiet_flags=z)
 
 
-def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0, record: int = 1,
-                 slopes: np.ndarray | None = None, forced_push: ForcedPush | None = None,
-                 chunk: int = 20, log=None) -> dict:
-    """`episodes` episodes in one batch; returns per-episode arrays and traces of the first
-    `record` episodes. slopes (E, 2): per-episode (about x, about y) rad, replacing the
-    scenario's. See the module docstring for what is measured."""
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if slopes is not None and np.shape(slopes) != (episodes, 2):
-        raise ValueError(f"slopes must have shape ({episodes}, 2), got {np.shape(slopes)}")
-    record = max(0, min(record, episodes))
+def episode_keys(seed: int, episodes: int) -> jax.Array:
+    """(E, 2) reset keys of episodes 0..E-1 of an evaluation with `seed` (threefry split
+    is partitionable, so episode e's key does not depend on E)."""
+    return jax.random.split(jax.random.PRNGKey(seed), episodes)
+
+
+@functools.lru_cache(maxsize=4)
+def _episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, open_loop: bool):
+    """(env, reset, run_chunk) of run_episodes, built once per configuration. Every
+    per-episode input (forced pushes, open-loop actions) is an argument of run_chunk, not a
+    constant baked into it, so repeated calls with the same shapes (the oracle's rounds and
+    batch chunks) reuse one compiled program instead of recompiling (tens of s each)."""
     env = HRP4Env(env_cfg)
     reset = jax.jit(jax.vmap(env.reset))
-    state = reset(jax.random.split(jax.random.PRNGKey(seed), episodes))
-    if slopes is not None:
-        state.info["slope"] = jnp.asarray(slopes, jnp.float32)
-    push_step = jnp.full((episodes,), -1, jnp.int32)
-    push_force = jnp.zeros((episodes, 3))
-    push_body = jnp.asarray(env._push_bodies)[0]
-    if forced_push is not None:
-        push_step = jnp.asarray(forced_push.step, jnp.int32)
-        push_force = jnp.asarray(forced_push.force, jnp.float32)
-        push_body = jnp.asarray(env._push_bodies)[forced_push.body]
-
     advance = jax.vmap(env.advance)
-    z = jnp.zeros((episodes,))
-    acc = dict(steps=z, interventions=z, com_vel_error_sum=z, success=z, timeout=z,
-               **{f"reason/{r}": z for r in REASONS})
-    det = jax.vmap(lambda _: _init_detect())(z)
-    finished = jnp.zeros((episodes,), bool)
     gate_prob = agent.gate_prob
 
-    def one_step(carry, _):
+    def one_step(inputs, carry, _):
         state, finished, acc, det, key, i = carry
+        push_step, push_force, push_body, actions = inputs
         key, k_act = jax.random.split(key)
         info = dict(state.info)
         forced = push_step == i
@@ -217,8 +203,12 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
         info["push_force"] = jnp.where(forced[:, None], push_force, info["push_force"])
         info["push_offset"] = jnp.where(forced[:, None], 0.0, info["push_offset"])
         state = state.replace(info=info)
-        action = agent.act(state.obs, k_act)
-        p_act = gate_prob(state.obs) if gate_prob is not None else jnp.zeros((episodes,))
+        if open_loop:  # step i's row; zeros (no displacement, gate closed) past the sequence
+            horizon = actions.shape[1]
+            action = jnp.where(i < horizon, actions[:, jnp.minimum(i, horizon - 1)], 0.0)
+        else:
+            action = agent.act(state.obs, k_act)
+        p_act = gate_prob(state.obs) if gate_prob is not None else jnp.zeros(state.done.shape)
         new, aux = advance(state, action)
         live = ~finished
         ended = live & (new.done > 0)
@@ -242,13 +232,69 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
         return (state, finished | ended, acc, det, key, i + 1), rec
 
     @jax.jit
-    def run_chunk(carry):
-        return jax.lax.scan(one_step, carry, None, length=chunk)
+    def run_chunk(carry, inputs):
+        return jax.lax.scan(functools.partial(one_step, inputs), carry, None, length=chunk)
+
+    return env, reset, run_chunk
+
+
+def episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, open_loop: bool):
+    """_episode_program, cached where its arguments hash (a list-valued config field does
+    not: then it is built afresh)."""
+    try:
+        hash((env_cfg, agent))
+    except TypeError:
+        return _episode_program.__wrapped__(env_cfg, agent, record, chunk, open_loop)
+    return _episode_program(env_cfg, agent, record, chunk, open_loop)
+
+
+def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0, record: int = 1,
+                 slopes: np.ndarray | None = None, forced_push: ForcedPush | None = None,
+                 chunk: int = 20, log=None, actions: np.ndarray | None = None,
+                 reset_keys: jax.Array | None = None) -> dict:
+    """`episodes` episodes in one batch; returns per-episode arrays and traces of the first
+    `record` episodes. slopes (E, 2): per-episode (about x, about y) rad, replacing the
+    scenario's. See the module docstring for what is measured.
+
+    actions (E, T, A): open-loop NORMALISED actions instead of `agent.act` (which is then
+    not called): env e takes actions[e, i] at agent step i, zeros (the nominal action in
+    every layout) from T on. reset_keys (E, 2): per-env reset keys instead of
+    `episode_keys(seed, E)`, e.g. C copies of one episode sharing its key (the oracle)."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if slopes is not None and np.shape(slopes) != (episodes, 2):
+        raise ValueError(f"slopes must have shape ({episodes}, 2), got {np.shape(slopes)}")
+    if actions is not None:
+        size = HRP4Env.sizes_only(env_cfg)["action_size"]
+        if np.ndim(actions) != 3 or np.shape(actions)[0] != episodes or np.shape(actions)[2] != size:
+            raise ValueError(f"actions must have shape ({episodes}, T, {size}), got {np.shape(actions)}")
+    if reset_keys is not None and np.shape(reset_keys) != (episodes, 2):
+        raise ValueError(f"reset_keys must have shape ({episodes}, 2), got {np.shape(reset_keys)}")
+    record = max(0, min(record, episodes))
+    env, reset, run_chunk = episode_program(env_cfg, agent, record, chunk, actions is not None)
+    state = reset(episode_keys(seed, episodes) if reset_keys is None else jnp.asarray(reset_keys))
+    if slopes is not None:
+        state.info["slope"] = jnp.asarray(slopes, jnp.float32)
+    push_step = jnp.full((episodes,), -1, jnp.int32)
+    push_force = jnp.zeros((episodes, 3))
+    push_body = jnp.asarray(env._push_bodies)[0]
+    if forced_push is not None:
+        push_step = jnp.asarray(forced_push.step, jnp.int32)
+        push_force = jnp.asarray(forced_push.force, jnp.float32)
+        push_body = jnp.asarray(env._push_bodies)[forced_push.body]
+    inputs = (push_step, push_force, push_body,
+              None if actions is None else jnp.asarray(actions, jnp.float32))
+
+    z = jnp.zeros((episodes,))
+    acc = dict(steps=z, interventions=z, com_vel_error_sum=z, success=z, timeout=z,
+               **{f"reason/{r}": z for r in REASONS})
+    det = jax.vmap(lambda _: _init_detect())(z)
+    finished = jnp.zeros((episodes,), bool)
 
     carry = (state, finished, acc, det, jax.random.PRNGKey(seed + 1), jnp.zeros((), jnp.int32))
     traces, t0 = [], time.time()
     while True:
-        carry, rec = run_chunk(carry)
+        carry, rec = run_chunk(carry, inputs)
         traces.append(jax.device_get(rec))
         done_count = int(jnp.sum(carry[1]))
         steps = int(carry[5])
@@ -357,26 +403,91 @@ def _limits(values, ok_all, ok_any):
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class SweepGrid:
+    """The episodes of a slope or push sweep, point by point: point k is episodes
+    k * episodes_per_point ... (k + 1) * episodes_per_point - 1, points ordered direction
+    by direction, each over `values`. `slopes` (slope) or `forced_push` (push) are the
+    per-episode inputs of `run_episodes` (or of the footstep-search oracle)."""
+
+    kind: str  # "slope" | "push"
+    directions: tuple  # slope: direction names; push: angles, rad
+    values: tuple  # slope: angles, deg; push: forces, N
+    episodes_per_point: int
+    slopes: np.ndarray | None = None  # (E, 2)
+    forced_push: ForcedPush | None = None
+    meta: dict = dataclasses.field(default_factory=dict)  # keys of the sweep's output (push: body, push_step)
+
+    @property
+    def points(self) -> list:
+        return [(d, v) for d in self.directions for v in self.values]
+
+    @property
+    def episodes(self) -> int:
+        return len(self.points) * self.episodes_per_point
+
+    def tables(self, success: np.ndarray) -> tuple[list, dict]:
+        """(table rows, limits per direction: all / any) of per-episode success (E,)."""
+        points = self.points
+        ok = (np.asarray(success) > 0).reshape(len(points), self.episodes_per_point)
+        table, limits = [], {}
+        for d in self.directions:
+            rows = [(v, ok[points.index((d, v))]) for v in self.values]
+            if self.kind == "slope":
+                key, head, value_key = d, {"direction": d}, "angle_deg"
+            else:
+                deg = round(math.degrees(d), 3)
+                key, head, value_key = str(deg), {"direction_deg": deg}, "force_n"
+            for v, o in rows:
+                table.append({**head, value_key: v, "successes": int(o.sum()),
+                              "episodes": self.episodes_per_point})
+            limits[key] = _limits([v for v, _ in rows], [o.all() for _, o in rows],
+                                  [o.any() for _, o in rows])
+        return table, limits
+
+
+def slope_sweep_grid(angles_deg, episodes_per_point: int, directions=SLOPE_DIRECTIONS) -> SweepGrid:
+    """The episodes of `sweep_slope`: every (direction, angle) x episodes_per_point."""
+    angles = [float(a) for a in angles_deg]
+    if not angles or min(angles) < 0:
+        raise ValueError(f"angles must be a non-empty list of degrees >= 0, got {angles_deg!r}")
+    grid = SweepGrid("slope", tuple(directions), tuple(angles), episodes_per_point)
+    slopes = np.array([slope_for_direction(d, math.radians(a)) for d, a in grid.points
+                       for _ in range(episodes_per_point)], np.float32)
+    return dataclasses.replace(grid, slopes=slopes)
+
+
+PUSH_BODIES = {"torso": 0, "base": 1}  # indices into HRP4Env._push_bodies
+
+
+def push_sweep_grid(forces_n, episodes_per_point: int, directions: int = 8, push_step: int = 40,
+                    body: str = "torso") -> SweepGrid:
+    """The episodes of `sweep_push`: every (direction, force) x episodes_per_point; episode
+    e of a point is pushed at agent step push_step + e % 5."""
+    forces = [float(f) for f in forces_n]
+    if not forces or min(forces) < 0:
+        raise ValueError(f"forces must be a non-empty list of N >= 0, got {forces_n!r}")
+    if directions < 1:
+        raise ValueError(f"directions must be >= 1, got {directions}")
+    if body not in PUSH_BODIES:
+        raise ValueError(f"push body {body!r}: choose one of {sorted(PUSH_BODIES)}")
+    angles = tuple(2 * math.pi * k / directions for k in range(directions))
+    grid = SweepGrid("push", angles, tuple(forces), episodes_per_point)
+    force = np.array([[f * math.cos(a), f * math.sin(a), 0.0]
+                      for a, f in grid.points for _ in range(episodes_per_point)], np.float32)
+    step = np.array([push_step + e % 5 for _ in grid.points for e in range(episodes_per_point)], np.int32)
+    return dataclasses.replace(grid, forced_push=ForcedPush(step=step, force=force, body=PUSH_BODIES[body]),
+                               meta={"body": body, "push_step": push_step})
+
+
 def sweep_slope(agent: Agent, angles_deg, episodes_per_point: int, plan: str = "straight",
                 directions=SLOPE_DIRECTIONS, seed: int = 0, log=None, **overrides) -> dict:
     """Maximum supported slope per direction (report Figs. 22-23), no pushes: every grid
     point (direction x angle) x episodes runs in ONE batch."""
-    angles = [float(a) for a in angles_deg]
-    if not angles or min(angles) < 0:
-        raise ValueError(f"angles must be a non-empty list of degrees >= 0, got {angles_deg!r}")
-    points = [(d, a) for d in directions for a in angles]
-    slopes = np.array([slope_for_direction(d, math.radians(a)) for d, a in points for _ in
-                       range(episodes_per_point)], np.float32)
+    grid = slope_sweep_grid(angles_deg, episodes_per_point, directions)
     cfg = _sweep_env_config(agent, plan, **overrides)
-    res = run_episodes(cfg, agent, len(slopes), seed=seed, record=0, slopes=slopes, log=log)
-    ok = (res["success"] > 0).reshape(len(points), episodes_per_point)
-    table, limits = [], {}
-    for d in directions:
-        rows = [(a, ok[points.index((d, a))]) for a in angles]
-        for a, o in rows:
-            table.append({"direction": d, "angle_deg": a, "successes": int(o.sum()),
-                          "episodes": episodes_per_point})
-        limits[d] = _limits([a for a, _ in rows], [o.all() for _, o in rows], [o.any() for _, o in rows])
+    res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, slopes=grid.slopes, log=log)
+    table, limits = grid.tables(res["success"])
     return {"kind": "slope", "agent": agent.name, "plan": plan, "unit": "deg", "table": table,
             "limits": limits, "episodes_per_point": episodes_per_point, "wall_s": res["wall_s"],
             "device": str(jax.devices()[0].device_kind)}
@@ -390,36 +501,15 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
     disturbance; every point x episode in one batch. The walk itself is deterministic, so
     the episodes of a point differ by WHEN they are pushed: episode e at agent step
     push_step + e % 5, a spread over the phases of half a step."""
-    forces = [float(f) for f in forces_n]
-    if not forces or min(forces) < 0:
-        raise ValueError(f"forces must be a non-empty list of N >= 0, got {forces_n!r}")
-    if directions < 1:
-        raise ValueError(f"directions must be >= 1, got {directions}")
-    bodies = {"torso": 0, "base": 1}
-    if body not in bodies:
-        raise ValueError(f"push body {body!r}: choose one of {sorted(bodies)}")
-    angles = [2 * math.pi * k / directions for k in range(directions)]
-    points = [(k, f) for k in range(directions) for f in forces]
-    force = np.array([[f * math.cos(angles[k]), f * math.sin(angles[k]), 0.0]
-                      for k, f in points for _ in range(episodes_per_point)], np.float32)
-    step = np.array([push_step + e % 5 for _ in points for e in range(episodes_per_point)], np.int32)
+    grid = push_sweep_grid(forces_n, episodes_per_point, directions, push_step, body)
     cfg = _sweep_env_config(agent, plan, **overrides)
-    res = run_episodes(cfg, agent, len(force), seed=seed, record=0,
-                       forced_push=ForcedPush(step=step, force=force, body=bodies[body]), log=log)
-    ok = (res["success"] > 0).reshape(len(points), episodes_per_point)
-    table, limits = [], {}
-    for k in range(directions):
-        rows = [(f, ok[points.index((k, f))]) for f in forces]
-        deg = round(math.degrees(angles[k]), 3)
-        for f, o in rows:
-            table.append({"direction_deg": deg, "force_n": f, "successes": int(o.sum()),
-                          "episodes": episodes_per_point})
-        limits[str(deg)] = _limits([f for f, _ in rows], [o.all() for _, o in rows],
-                                   [o.any() for _, o in rows])
-    return {"kind": "push", "agent": agent.name, "plan": plan, "body": body, "push_step": push_step,
-            "unit": "N", "table": table, "limits": limits, "episodes_per_point": episodes_per_point,
+    res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, forced_push=grid.forced_push, log=log)
+    table, limits = grid.tables(res["success"])
+    return {"kind": "push", "agent": agent.name, "plan": plan, **grid.meta, "unit": "N", "table": table,
+            "limits": limits, "episodes_per_point": episodes_per_point,
             "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
 
 
 __all__ = ["Agent", "nominal_agent", "load_agent", "agent_env_config", "run_episodes", "run_scenario",
-           "summarize", "sweep_slope", "sweep_push", "wilson_interval", "slope_for_direction"]
+           "summarize", "sweep_slope", "sweep_push", "wilson_interval", "slope_for_direction", "episode_keys",
+           "SweepGrid", "slope_sweep_grid", "push_sweep_grid"]

@@ -16,7 +16,7 @@ from hrp4_mjx.env_config import EnvConfig, make_env_config
 
 # Sim 3's slope (deg about x, about y), and the factor that makes it `sim3_hard`: the
 # smallest scale on the grid 1.1, 1.2, ... at which the nominal controller fails at least
-# 90% of Sim 3's episodes (256 episodes per scale; docs/report_physics.md). It is the
+# 90% of Sim 3's episodes (256 episodes per scale; docs/evaluation.md). It is the
 # scenario where a footstep policy must show what it adds.
 SIM3_SLOPE_DEG = (3.0, 1.0)
 SIM3_HARD_SCALE = 1.2

@@ -45,7 +45,8 @@ def _value(text: str):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("job", choices=("scenario", "slope", "push", "sim3-scale", "table"))
     parser.add_argument("--out", required=True)
     parser.add_argument("--scenario", default="sim1")
@@ -127,13 +128,15 @@ def tables(folder: str) -> str:
     out = []
     scen = [(n, m) for n, m in results if "scenario" in m and "sim3_scale" not in m]
     if scen:
-        out += ["| scenario | episodes | success | 95% CI | ended by | device | file |", "|---|---:|---:|---|---|---|---|"]
+        out += ["| scenario | episodes | success | 95% CI | ended by | device | file |",
+                "|---|---:|---:|---|---|---|---|"]
         out += [f"| `{m['scenario']}` | {m['episodes']} | {_pct(m)} | {_reasons(m)} | {m['device']} | {n} |"
                 for n, m in scen]
         out.append("")
     scaled = sorted([(m["sim3_scale"], n, m) for n, m in results if "sim3_scale" in m])
     if scaled:
-        out += ["| Sim 3 slope x scale | about x / about y (deg) | episodes | success | 95% CI | ended by | device |",
+        out += ["| Sim 3 slope x scale | about x / about y (deg) | episodes | success | 95% CI | ended by "
+                "| device |",
                 "|---:|---|---:|---:|---|---|---|"]
         out += [f"| {k:g} | {3 * k:g} / {k:g} | {m['episodes']} | {_pct(m)} | {_reasons(m)} | {m['device']} |"
                 for k, n, m in scaled]

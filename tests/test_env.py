@@ -81,8 +81,11 @@ def test_zero_action_straight_completes_with_end_bonus(env, single):
     assert float(state.metrics["reward/checkpoint"]) >= env.cfg.end_of_plan_bonus
     assert all(float(state.metrics[f"termination/{r}"]) == 0.0 for r in
                ("mpc_inaccurate", "mpc_max_iters", "id_infeasible", "feet_collision", "fall", "nonfinite"))
-    # 17 footsteps x 100 ticks + the 200-tick first step, K = 10 ticks per agent step
-    assert 170 <= steps <= 185
+    # step index 17 starts after the first step (initial double support) and 16 more
+    # footsteps of ss + ds ticks; K ticks per agent step
+    c = env.ctrl.cfg
+    expected = (c.first_step_ticks + 16 * (c.ss_ticks + c.ds_ticks)) / env.cfg.ticks_per_step
+    assert expected <= steps <= expected + 2
     # after the reset the curriculum kept its experience (+2 for a completed plan)
     assert int(state.info["curriculum"].experience) == env.cfg.experience_completed
     assert total > 0
@@ -216,7 +219,7 @@ def test_controller_knows_the_slope_unless_blind(env):
     from hrp4_mjx import controller as ctl
 
     slope = jnp.asarray([0.05, -0.02])
-    np.testing.assert_allclose(np.asarray(env._known_gravity(slope)),
-                               np.asarray(disturbances.tilted_gravity(env.ctrl.cfg.g, 0.05, -0.02)), rtol=1e-6)
+    expected = disturbances.tilted_gravity(env.ctrl.cfg.g, 0.05, -0.02)
+    np.testing.assert_allclose(np.asarray(env._known_gravity(slope)), np.asarray(expected), rtol=1e-6)
     blind = HRP4Env(make_env_config("approach3", disturbances=False, id_knows_slope=False))
     np.testing.assert_array_equal(np.asarray(blind._known_gravity(slope)), ctl.model_gravity(blind.ctrl))

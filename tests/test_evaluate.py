@@ -54,9 +54,11 @@ def _forward_agent(value=0.25):
 @pytest.fixture(scope="module")
 def episodes():
     """3 episodes on the straight plan, flat, no random pushes: ep 1 is pushed with 400 N
-    on the torso at agent step 8; all three displace their footsteps forward."""
+    on the torso at agent step 8 for 0.1 s (10 ticks, not the 1-tick default: an impulse
+    it cannot survive); all three displace their footsteps forward."""
     cfg = make_env_config("approach3", eval_plan="straight", disturbances=True, push_probability=0.0,
-                          curriculum=False, fixed_slope_x=0.0, fixed_slope_y=0.0, max_agent_steps=STEPS)
+                          curriculum=False, fixed_slope_x=0.0, fixed_slope_y=0.0, max_agent_steps=STEPS,
+                          push_ticks=10)
     push = evaluate.ForcedPush(step=np.array([-1, 8, -1]),
                                force=np.array([[0.0, 0, 0], [0.0, 400.0, 0], [0.0, 0, 0]]), body=0)
     res = evaluate.run_episodes(cfg, _forward_agent(), 3, seed=0, record=2, forced_push=push, chunk=12)

@@ -454,7 +454,8 @@ def test_recorded_ticks_are_infeasible():
     n = REPORT_CFG.horizon
     violation = []
     for t in (0, 60, 100, 140):
-        _, lo, hi = (np.asarray(v, np.float64) for v in ismpc.qp_data(solver, rec["x0"][t], rec["centres"][t]))
+        data = ismpc.qp_data(solver, rec["x0"][t], rec["centres"][t])
+        _, lo, hi = (np.asarray(v, np.float64) for v in data)
         worst = 0.0
         for ax in range(2):  # min d s.t. l - d <= box u <= h + d, stability exact
             a_ub = np.vstack([np.hstack([mats["box"], -np.ones((n, 1))]),

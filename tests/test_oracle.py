@@ -1,0 +1,186 @@
+"""Footstep-search oracle (hrp4_mjx/oracle.py) on tiny batches, CPU.
+
+The episodes are a push sweep's (evaluate.push_sweep_grid, the ones `sweep_push` runs):
+straight plan, flat floor, one torso push at agent step PUSH_STEP, cut at STEPS agent
+steps (success = not terminated by then), so each is ~4 s of walking.
+"""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hrp4_mjx import evaluate, oracle
+from hrp4_mjx.oracle_config import SearchConfig
+
+STEPS = 50
+PUSH_STEP = 20  # in the walk (the first swing starts at agent step 14)
+# N for one tick towards +x: the nominal controller walks through 0 N and falls about 15
+# agent steps after 375 N (it survives 350 N to step 39, 300 N to the end); a search of
+# 8 candidates x 2 rounds finds a footstep sequence that survives 375 N (measured on CPU)
+FORCES = [0.0, 375.0]
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return evaluate.push_sweep_grid(FORCES, 1, directions=1, push_step=PUSH_STEP)
+
+
+@pytest.fixture(scope="module")
+def searched(grid):
+    search = SearchConfig(candidates=8, rounds=2)  # the default strategy
+    summary, sweeps, res = oracle.oracle_sweep(grid, search=search, max_agent_steps=STEPS)
+    return summary, sweeps, res
+
+
+def test_candidate0_is_the_nominal_episode(grid, searched):
+    _, _, res = searched
+    cfg = evaluate._sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=STEPS)
+    nom = evaluate.run_episodes(cfg, evaluate.nominal_agent(), grid.episodes, seed=0, record=0,
+                                forced_push=grid.forced_push)
+    success, steps, reasons = oracle._outcomes(nom)
+    np.testing.assert_array_equal(res["nominal_success"], success)
+    np.testing.assert_array_equal(res["nominal_steps"], steps)
+    assert res["nominal_reason"] == reasons
+    # the unpushed episode walks to the cut, the pushed one falls well before it
+    assert success.tolist() == [True, False] and steps[1] < STEPS - 5
+
+
+def test_oracle_is_never_below_nominal_and_improves_here(searched):
+    summary, sweeps, res = searched
+    assert np.all(res["success"] >= res["nominal_success"])
+    # a nominal success is kept as the zero action, found in round 0
+    assert res["found_round"][0] == 0 and not np.any(res["actions"][0])
+    assert res["steps"][0] == STEPS
+    # the pushed episode: the nominal controller falls, the search finds a rescue
+    assert not res["nominal_success"][1] and res["success"][1] and res["steps"][1] == STEPS
+    assert np.any(res["actions"][1]) and np.all(np.abs(res["actions"]) <= 1.0)
+    assert summary["nominal"]["successes"] == 1 and summary["oracle"]["successes"] == 2
+    assert summary["improved_episodes"] == 1
+    lo, hi = summary["oracle"]["success_rate_ci95"]
+    assert lo <= summary["oracle"]["success_rate"] <= hi
+    # the search went on for the failed episode only: round 0 gives 8 candidates each,
+    # round 1 all 16 envs of the batch to the one episode left
+    assert res["candidates_simulated"].tolist() == [8, 8 if res["found_round"][1] == 0 else 24]
+    assert [sw["agent"] for sw in sweeps] == ["oracle-nominal", "oracle"]
+    assert sweeps[0]["limits"] == {"0.0": {"all": 0.0, "any": 0.0}}
+    assert sweeps[1]["limits"] == {"0.0": {"all": 375.0, "any": 375.0}}
+    assert summary["per_episode"][1]["nominal_reason"] in ("fall", "id_infeasible", "nonfinite",
+                                                           "feet_collision")
+
+
+def test_pushes_do_not_depend_on_the_actions():
+    """Two copies of one sim1-like episode (same reset key), zero vs full-bound random
+    actions: the same pushes (onset tick, force) while both are alive."""
+    cfg = evaluate.scenario_env_config(evaluate.nominal_agent(), "sim1", push_probability=0.5,
+                                       max_agent_steps=16)
+    key = np.asarray(evaluate.episode_keys(3, 4))[3]
+    actions = np.zeros((2, 16, 3), np.float32)
+    actions[1] = np.random.default_rng(0).choice([-1.0, 1.0], (16, 3))
+    res = evaluate.run_episodes(cfg, oracle._open_loop_agent(), 2, record=2, actions=actions,
+                                reset_keys=np.stack([key, key]))
+    tr = res["trace"]
+    live = tr["live"][0] & tr["live"][1]
+    assert live.sum() >= 8
+    np.testing.assert_array_equal(tr["push_active"][0][live], tr["push_active"][1][live])
+    np.testing.assert_array_equal(tr["push_force"][0][live], tr["push_force"][1][live])
+    assert tr["push_active"][0][live].sum() >= 2  # the test sees pushes at all
+    # ... while the actions did act: the plans differ
+    assert res["interventions"][1] > 0 and res["interventions"][0] == 0
+    assert not np.allclose(res["plan_pose"][0], res["plan_pose"][1])
+
+
+def test_proposals_respect_the_window_and_the_bound():
+    rng = np.random.default_rng(0)
+    best = np.zeros((6, 50, 3), np.float32)
+    fail = np.full(6, 30)
+    search = SearchConfig(strategy="window", window=10, knot_every=4)
+    cand = oracle.propose(rng, best, fail, search, explore=False)
+    assert cand.shape == best.shape and np.all(np.abs(cand) <= 1.0)
+    moved = np.any(cand != 0, axis=(0, 2))
+    assert not moved[:20].any() and not moved[35:].any() and moved[20:35].all()
+    assert np.any(oracle.propose(rng, best, fail, search, explore=True)[:, :20] != 0)
+    # time-correlated: consecutive steps differ much less than independent draws would
+    noise = oracle.smooth_noise(rng, 64, 50, 3, 5)
+    assert np.std(np.diff(noise, axis=1)) < 0.5 * np.std(noise)
+
+
+def test_search_bookkeeping_with_a_fake_simulator(monkeypatch):
+    """Batch chunks of a fixed size, candidate 0 = zero, the episodes' own keys, solved
+    episodes dropped, the best kept: checked against a stand-in for run_episodes."""
+    episodes, horizon = 3, 12
+    keys = np.asarray(evaluate.episode_keys(0, episodes))
+    calls = []
+
+    def fake_run_episodes(env_cfg, agent, n, seed=0, record=1, slopes=None, forced_push=None, chunk=20,
+                          log=None, actions=None, reset_keys=None):
+        owner = np.array([int(np.flatnonzero((keys == k).all(axis=1))[0]) for k in np.asarray(reset_keys)])
+        calls.append({"n": n, "owner": owner, "actions": actions, "slopes": slopes})
+        drive = actions[:, :, 0].mean(axis=1)
+        # episode 0: always completed; 1: completed by a forward drive; 2: never
+        success = (owner == 0) | ((owner == 1) & (drive > 0.3))
+        steps = np.where(success, horizon, 5 + np.round(5 * np.abs(drive))).astype(float)
+        out = {"success": success.astype(float), "steps": steps, "timeout": success.astype(float)}
+        out.update({f"reason/{r}": ((~success) & (r == "fall")).astype(float) for r in oracle.REASONS})
+        return out
+
+    monkeypatch.setattr(evaluate, "run_episodes", fake_run_episodes)
+    monkeypatch.setattr(oracle, "horizon_steps", lambda env: horizon)
+    cfg = evaluate._sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=horizon)
+    slopes = np.arange(2 * episodes, dtype=np.float32).reshape(episodes, 2) / 100
+    search = SearchConfig(candidates=3, rounds=3, batch=4, strategy="smooth")
+    res = oracle.run_oracle(cfg, episodes, search=search, slopes=slopes)
+    assert all(c["n"] == 4 for c in calls)  # one env count: one compiled program
+    # round 0: 9 candidates in 3 calls of 4 (the 3 spare slots are extra candidates)
+    r0 = np.concatenate([c["owner"] for c in calls[:3]])
+    assert np.bincount(r0).tolist() == [4, 4, 4]
+    for c in calls:
+        np.testing.assert_array_equal(c["slopes"], slopes[c["owner"]])
+    a0 = np.concatenate([c["actions"] for c in calls[:3]])
+    first = [int(np.flatnonzero(r0 == e)[0]) for e in range(episodes)]
+    assert not np.any(a0[first])  # candidate 0 of every episode: the zero action
+    assert res["nominal_success"].tolist() == [True, False, False]
+    # episode 0 is never searched again
+    assert all(0 not in c["owner"] for c in calls[3:])
+    assert res["success"][0] and res["found_round"][0] == 0 and not np.any(res["actions"][0])
+    assert not res["success"][2] and res["steps"][2] >= res["nominal_steps"][2]
+    assert res["candidates_simulated"][0] == 4 and res["candidates_simulated"].sum() == 4 * len(calls)
+    assert [h["oracle_successes"] for h in res["history"]] == sorted(h["oracle_successes"]
+                                                                     for h in res["history"])
+
+
+def test_gate_layout_keeps_the_zero_action_nominal():
+    from hrp4_mjx.env_config import make_env_config
+
+    cfg = make_env_config("hybrid")
+    searched_actions = np.zeros((2, 3, oracle.searched_dims(cfg)), np.float32)
+    searched_actions[1, 1, 0] = 0.5
+    full = oracle.full_actions(searched_actions, cfg)
+    assert full.shape == (2, 3, 4)
+    assert full[0, :, 3].tolist() == [-1.0, -1.0, -1.0] and full[1, :, 3].tolist() == [-1.0, 1.0, -1.0]
+    assert oracle.searched_dims(make_env_config("approach3_learned_xi")) == 4
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "eval", *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (("oracle", "--scenario", "sim9"), "sim9"),
+    (("oracle", "--scenario", "sim1", "--candidates", "0"), "candidates must be an int >= 1, got 0"),
+    (("oracle", "--scenario", "sim1", "--rounds", "-1"), "rounds must be an int >= 1, got -1"),
+    (("oracle", "--scenario", "sim1", "--batch", "0"), "batch must be an int >= 1, got 0"),
+    (("oracle", "--scenario", "sim1", "--strategy", "greedy"), "greedy"),
+    (("oracle", "--scenario", "sim1", "--approach", "approach9"), "approach9"),
+    (("oracle", "--scenario", "sim1", "--episodes", "0"), "episodes"),
+    (("oracle", "--scenario", "sim1", "--max-agent-steps", "0"), "max_agent_steps"),
+    (("oracle-sweep-push", "--forces=-5,10"), "-5,10"),
+    (("oracle-sweep-push", "--body", "head"), "head"),
+    (("oracle-sweep-slope", "--plan", "nowhere"), "nowhere"),
+])
+def test_cli_rejects_bad_flags(tmp_path, args, needle):
+    out = _run(*args, "--out", str(tmp_path / "o"))
+    assert out.returncode == 2, out.stderr
+    assert needle in out.stderr
+    assert not (tmp_path / "o").exists()
