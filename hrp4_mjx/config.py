@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-
 # Step timings (ticks of dt_s) as ControllerConfig overrides. "reference": the reference
 # CPU controller's (the ControllerConfig defaults, which `eval walk` compares against);
 # "report": the report's experiments (its section 4 and its code), the RL environment's

@@ -168,10 +168,9 @@ def _validate(cfg: EnvConfig) -> None:
             fail(lo, f"must be <= {hi} = {getattr(cfg, hi)}")
     if not 0 <= cfg.start_level <= cfg.max_level:
         fail("start_level", f"must be in [0, max_level = {cfg.max_level}]")
+    from hrp4_mjx.config import STEP_TIMINGS
     from hrp4_mjx.plan import NAMED_PLANS  # local: plan imports nothing from here
     from hrp4_mjx.robots import ROBOTS
-
-    from hrp4_mjx.config import STEP_TIMINGS
 
     if cfg.step_timing not in STEP_TIMINGS:
         fail("step_timing", f"unknown step timing; choose one of {sorted(STEP_TIMINGS)}")

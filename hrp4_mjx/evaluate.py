@@ -40,8 +40,8 @@ from hrp4_mjx.scenarios import SCENARIOS
 DETECTION_HORIZON_TICKS = 100  # 1 s: a push not flagged by then counts as missed
 # fields of an agent's EnvConfig that define what it observes and how its action acts;
 # a scenario overrides only the disturbances, the plan, and the curriculum
-AGENT_FIELDS = ("robot", "ticks_per_step", "action_bound", "xi", "learn_xi", "xi_min", "xi_max", "gate",
-                "saturation_xy", "saturation_yaw", "angular_momentum_obs", "frame_stack",
+AGENT_FIELDS = ("robot", "step_timing", "ticks_per_step", "action_bound", "xi", "learn_xi", "xi_min",
+                "xi_max", "gate", "saturation_xy", "saturation_yaw", "angular_momentum_obs", "frame_stack",
                 "collision_box_x", "collision_box_y")
 SLOPE_DIRECTIONS = ("+X", "-X", "+Y", "-Y")
 
