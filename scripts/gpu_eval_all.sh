@@ -3,7 +3,7 @@
 # episodes each), the residual-gated agents on sim1 and sim3, and both sweeps, as parallel
 # processes on one GPU (compiles are CPU-bound: one process per (scenario, agent) compiles
 # them side by side, and one cut process loses only its own result). The nominal
-# controller's 256-episode tables come from the CPU (docs/eval/nominal_cpu); NOMINAL=1 runs
+# controller's 256-episode tables come from the CPU (docs/eval/nominal); NOMINAL=1 runs
 # them here too. Results are packed into $OUT/report.tgz (the device returns at most 8
 # files, 2 folders down); unpack it and run `python -m eval report --collect --out <folder>`.
 # Usage: scripts/gpu_eval_all.sh [runs_dir or runs.tgz from gpu_train_eval.sh]
