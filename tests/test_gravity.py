@@ -80,8 +80,11 @@ def _initial_measurement(ctrl):
 
     robot = ctrl.robot
     d = mjx.make_data(robot.mj_model).replace(qpos=jnp.asarray(robot.init_qpos, jnp.float32))
-    d = mjx.fwd_velocity(robot.mjx_model, mjx.fwd_position(robot.mjx_model, d))
-    return ctl.kinematics.measure(robot, d)
+
+    def measure(d):  # jitted: op by op it takes minutes on a CPU
+        d = mjx.fwd_velocity(robot.mjx_model, mjx.fwd_position(robot.mjx_model, d))
+        return ctl.kinematics.measure(robot, d)
+    return jax.jit(measure)(d)
 
 
 def _c_mujoco_bias(ctrl, qpos, qvel, gravity):
