@@ -54,10 +54,8 @@ def cmd_walk(args) -> int:
                             push_force=args.push_force, push_tick=args.push_tick,
                             push_ticks=args.push_ticks, settle_ticks=args.settle_ticks,
                             id_knows_slope=not args.blind_id)
-    from hrp4_mjx.config import STEP_TIMINGS
-
     robot = load_robot(args.robot)
-    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, **STEP_TIMINGS[args.timing]))
+    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, timing=args.timing))
     ctl.build_plan(ctrl, opts.plan)  # validate before compiling anything
     os.makedirs(args.out, exist_ok=True)
 

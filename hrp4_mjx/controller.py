@@ -21,9 +21,9 @@ from flax import struct
 from mujoco import mjx
 from mujoco.mjx._src import solver as mjx_solver
 
-from hrp4_mjx import estimator, ismpc, kinematics, swing, wbc
+from hrp4_mjx import disturbances, estimator, ismpc, kinematics, swing, wbc
 from hrp4_mjx import plan as plan_lib
-from hrp4_mjx.config import ControllerConfig
+from hrp4_mjx.config import STEP_TIMINGS, ControllerConfig
 from hrp4_mjx.robot import Robot
 
 HIGHEST = jax.lax.Precision.HIGHEST
@@ -96,11 +96,16 @@ class Controller:
         return np.array([self.robot.init_left_sole[2], self.robot.init_right_sole[2]], np.float32)
 
 
-def default_controller_config(robot: Robot, **overrides) -> ControllerConfig:
+def default_controller_config(robot: Robot, timing: str | None = None, **overrides) -> ControllerConfig:
     """ControllerConfig for a robot: the LIP height h is its measured initial CoM height
     (to 1 mm), plus the robot's own figures (RobotSpec.controller_overrides); HRP-4's are
-    the ControllerConfig defaults."""
+    the ControllerConfig defaults. timing: a name in config.STEP_TIMINGS (None: the
+    ControllerConfig defaults, the reference controller's)."""
     values = {"h": round(float(robot.init_com[2]), 3), **dict(robot.spec.controller_overrides)}
+    if timing is not None:
+        if timing not in STEP_TIMINGS:
+            raise ValueError(f"unknown step timing {timing!r}; choose one of {sorted(STEP_TIMINGS)}")
+        values.update(STEP_TIMINGS[timing])
     values.update(overrides)
     return dataclasses.replace(ControllerConfig(), **values)
 
@@ -122,6 +127,14 @@ def build_plan(ctrl: Controller, spec) -> plan_lib.Plan:
 def model_gravity(ctrl: Controller) -> np.ndarray:
     """(3,) the model's own gravity (the physics' vertical g), float32."""
     return np.asarray(ctrl.robot.mj_model.opt.gravity, np.float32)
+
+
+def known_gravity(ctrl: Controller, tilt_x, tilt_y, knows_slope: bool = True) -> jax.Array:
+    """(3,) float32, the gravity the controller compensates on a floor tilted by (tilt_x,
+    tilt_y) rad: the slope's g', or the model's vertical gravity for a blind ID."""
+    if not knows_slope:
+        return jnp.asarray(model_gravity(ctrl))
+    return disturbances.tilted_gravity(ctrl.cfg.g, tilt_x, tilt_y).astype(jnp.float32)
 
 
 def init_walker(ctrl: Controller, plan: plan_lib.Plan, gravity=None) -> WalkerState:

@@ -79,7 +79,7 @@ def make_env_controller(cfg: EnvConfig, robot=None) -> ctl.Controller:
     """The controller an env of this config walks: its robot (loaded unless given) with the
     config's step timing (config.STEP_TIMINGS[cfg.step_timing])."""
     robot = robot or load_robot(cfg.robot)
-    return ctl.make_controller(robot, ctl.default_controller_config(robot, **STEP_TIMINGS[cfg.step_timing]))
+    return ctl.make_controller(robot, ctl.default_controller_config(robot, timing=cfg.step_timing))
 
 
 class HRP4Env(Env):
@@ -286,7 +286,7 @@ class HRP4Env(Env):
         # (eq. 8 penalises it more as the swing ends; the scaled one would vanish there)
         applied = jnp.clip(delta, -cfg.action_bound, cfg.action_bound) * gate
         # the controller knows the true gravity (the slope), not the pushes
-        known = self._known_gravity(info["slope"])
+        known = ctl.known_gravity(self.ctrl, info["slope"][0], info["slope"][1], cfg.id_knows_slope)
         walker = walker.replace(controller=cs.replace(plan=new_plan, gravity=known))
 
         # --- disturbances for this agent step ---
@@ -436,13 +436,6 @@ class HRP4Env(Env):
         return state.replace(pipeline_state=walker, obs=obs, info=new_info)
 
     # ---- helpers ------------------------------------------------------------------------
-    def _known_gravity(self, slope):
-        """(3,) the gravity the controller compensates: the slope's g', or vertical for a
-        blind ID (EnvConfig.id_knows_slope off)."""
-        if not self.cfg.id_knows_slope:
-            return jnp.asarray(ctl.model_gravity(self.ctrl))
-        return disturbances.tilted_gravity(self.ctrl.cfg.g, slope[0], slope[1]).astype(jnp.float32)
-
     def _maybe_push(self, info, key, timing):
         """Start a push with push_probability if none is active (body: torso, base, or the
         swing foot, the latter only in single support); force horizontal, random direction."""

@@ -83,14 +83,6 @@ def make_disturbed_tick(ctrl: ctl.Controller, opts: WalkOptions):
     return tick
 
 
-def known_gravity(ctrl: ctl.Controller, opts: WalkOptions) -> np.ndarray:
-    """(3,) the gravity the controller compensates: the slope's g' if it knows the slope."""
-    if not opts.id_knows_slope:
-        return ctl.model_gravity(ctrl)
-    return np.asarray(disturbances.tilted_gravity(ctrl.cfg.g, np.deg2rad(opts.slope_x_deg),
-                                                  np.deg2rad(opts.slope_y_deg)), np.float32)
-
-
 def make_batched_chunk(ctrl: ctl.Controller, opts: WalkOptions, num_ticks: int):
     """jit(vmap(scan of `num_ticks` ticks)) -> (states, TickInfo (B, T, ...))."""
     tick = make_disturbed_tick(ctrl, opts)
@@ -130,7 +122,9 @@ def run_walk(ctrl: ctl.Controller, opts: WalkOptions, progress=None) -> dict:
     total = end_tick + opts.settle_ticks
     chunk_len = min(opts.chunk_ticks, total)
     num_chunks = -(-total // chunk_len)
-    state = ctl.init_walker(ctrl, plan, gravity=known_gravity(ctrl, opts))
+    gravity = ctl.known_gravity(ctrl, np.deg2rad(opts.slope_x_deg), np.deg2rad(opts.slope_y_deg),
+                                opts.id_knows_slope)
+    state = ctl.init_walker(ctrl, plan, gravity=gravity)
     state = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (opts.num_envs,) + x.shape), state)
     chunk = make_batched_chunk(ctrl, opts, chunk_len)
 

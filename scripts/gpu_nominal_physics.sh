@@ -10,21 +10,17 @@ LIMIT=${1:-540}
 EPISODES=${2:-256}
 SCALES=${SCALES-1.25 1.5 1.75 2 2.5 3}
 OUT=${OUT:-/tmp/out}
-W=${WORK:-/tmp/work}/nominal
-rm -rf "$W"; mkdir -p "$OUT" "$W/logs"
-export XLA_PYTHON_CLIENT_PREALLOCATE=false JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | tee "$W/gpu.txt"
-pids=()
+. "$(dirname "$0")/gpu_jobs.sh"
+gpu_jobs_setup "${WORK:-/tmp/work}/nominal"
 job() {  # log_name args...
   local log=$1; shift
-  timeout "$LIMIT" python scripts/nominal_physics.py "$@" --out "$W" > "$W/logs/$log.log" 2>&1 &
-  pids+=($!)
+  launch "$log" python scripts/nominal_physics.py "$@" --out "$W"
 }
 for s in sim1 sim2 sim3 sim4 sim5_pushes sim5_slope; do job "$s" scenario --scenario "$s" --episodes "$EPISODES"; done
 job slope slope
-job slope_blind slope --set id_knows_slope=false
+job slope_blind slope --set id_knows_slope=False
 job push push
 for k in $SCALES; do job "scale$k" sim3-scale --scale "$k" --episodes "$EPISODES"; done
-wait "${pids[@]}"
+wait "${PIDS[@]}"
 grep -h '^{' "$W"/logs/*.log
 tar -czf "$OUT/nominal.tgz" -C "$(dirname "$W")" nominal

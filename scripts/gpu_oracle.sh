@@ -10,20 +10,16 @@ MAX_S=${1:-300}
 LIMIT=${2:-420}
 EPISODES=${3:-64}
 OUT=${OUT:-/tmp/out}
-W=${WORK:-/tmp/work}/oracle
-rm -rf "$W"; mkdir -p "$OUT" "$W/logs"
-export XLA_PYTHON_CLIENT_PREALLOCATE=false JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | tee "$W/gpu.txt"
-pids=()
+. "$(dirname "$0")/gpu_jobs.sh"
+gpu_jobs_setup "${WORK:-/tmp/work}/oracle"
 job() {  # name args...
   local name=$1; shift
-  timeout "$LIMIT" python -m eval "$@" --max-s "$MAX_S" --out "$W/$name" > "$W/logs/$name.log" 2>&1 &
-  pids+=($!)
+  launch "$name" python -m eval "$@" --max-s "$MAX_S" --out "$W/$name"
 }
 job sim3_hard oracle --scenario sim3_hard --episodes "$EPISODES" --candidates 128 --rounds 6 --batch 8192
 job sim3 oracle --scenario sim3 --episodes "$EPISODES" --candidates 64 --rounds 6 --batch 4096
 job slope oracle-sweep-slope --angles 0:8:0.5 --episodes 1 --candidates 64 --rounds 6 --batch 4352
 job push oracle-sweep-push --forces 300:1000:100 --episodes 4 --candidates 32 --rounds 6 --batch 8192
-wait "${pids[@]}"
+wait "${PIDS[@]}"
 tail -n 3 "$W"/logs/*.log
 tar -czf "$OUT/oracle.tgz" -C "$(dirname "$W")" oracle

@@ -3,7 +3,7 @@
 One job per call (run several side by side on one GPU: compiles are CPU-bound):
 
   python scripts/nominal_physics.py scenario --scenario sim1 --out DIR [--episodes 256]
-  python scripts/nominal_physics.py slope --out DIR [--angles 0:8:0.5] [--set id_knows_slope=false]
+  python scripts/nominal_physics.py slope --out DIR [--angles 0:8:0.5] [--set id_knows_slope=False]
   python scripts/nominal_physics.py push --out DIR [--forces 0:1000:50] [--episodes 5]
   python scripts/nominal_physics.py sim3-scale --scale 1.5 --out DIR [--episodes 256]
   python scripts/nominal_physics.py table --out DIR     (markdown tables of DIR's results)
@@ -26,22 +26,9 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def _grid(text: str):
-    lo, hi, step = (float(v) for v in text.split(":"))
-    n = int(round((hi - lo) / step)) + 1
-    return [round(lo + i * step, 6) for i in range(n)]
-
-
-def _value(text: str):
-    low = text.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
+# the grids and --set values are parsed as `python -m eval` and `python -m train` do
+from eval.__main__ import _float_grid as _grid  # noqa: E402
+from train.__main__ import _parse_value as _value  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -52,8 +39,8 @@ def main(argv=None) -> int:
     parser.add_argument("--scenario", default="sim1")
     parser.add_argument("--episodes", type=int, default=None,
                         help="scenario / sim3-scale: 256; slope: 1 per point; push: 5 per point")
-    parser.add_argument("--angles", type=_grid, default=_grid("0:8:0.5"), help="deg, lo:hi:step")
-    parser.add_argument("--forces", type=_grid, default=_grid("0:1000:50"), help="N, lo:hi:step")
+    parser.add_argument("--angles", type=_grid, default=_grid("0:8:0.5"), help="deg, a,b,c or lo:hi:step")
+    parser.add_argument("--forces", type=_grid, default=_grid("0:1000:50"), help="N, a,b,c or lo:hi:step")
     parser.add_argument("--scale", type=float, default=1.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")

@@ -21,7 +21,6 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from hrp4_mjx import controller as ctl  # noqa: E402
 from hrp4_mjx import disturbances  # noqa: E402
-from hrp4_mjx.config import STEP_TIMINGS  # noqa: E402
 from hrp4_mjx.robot import load_robot  # noqa: E402
 
 PUSH_TICK = 300  # in the first single support after the initial double support (140 ticks)
@@ -34,7 +33,7 @@ def main() -> int:
     out = sys.argv[2] if len(sys.argv) > 2 else os.path.join(
         os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests", "data", "ismpc_infeasible.npz")
     robot = load_robot("hrp4")
-    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, **STEP_TIMINGS["report"]))
+    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, timing="report"))
     state = ctl.init_walker(ctrl, ctl.build_plan(ctrl, "straight"))
     body = disturbances.body_id(robot, "torso")
     push = jnp.asarray([0.0, force, 0.0], jnp.float32)

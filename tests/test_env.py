@@ -170,6 +170,8 @@ def test_env_defaults_are_the_reports_physics(env):
     assert (c.ss_ticks, c.ds_ticks, c.horizon, c.first_step_ticks) == (40, 30, 150, 140)
     with pytest.raises(ValueError, match="step_timing"):
         HRP4Env(make_env_config(), controller=ctl.make_controller(load_robot()))
+    with pytest.raises(ValueError, match="step timing 'fast'"):
+        ctl.default_controller_config(load_robot(), timing="fast")
     reference = HRP4Env(make_env_config(step_timing="reference"))
     assert (reference.ctrl.cfg.ss_ticks, reference.ctrl.cfg.horizon) == (70, 100)
 
@@ -218,8 +220,9 @@ def test_controller_knows_the_slope_unless_blind(env):
     model's vertical gravity for a blind ID."""
     from hrp4_mjx import controller as ctl
 
-    slope = jnp.asarray([0.05, -0.02])
     expected = disturbances.tilted_gravity(env.ctrl.cfg.g, 0.05, -0.02)
-    np.testing.assert_allclose(np.asarray(env._known_gravity(slope)), np.asarray(expected), rtol=1e-6)
+    got = ctl.known_gravity(env.ctrl, 0.05, -0.02, env.cfg.id_knows_slope)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(expected), rtol=1e-6)
     blind = HRP4Env(make_env_config("approach3", disturbances=False, id_knows_slope=False))
-    np.testing.assert_array_equal(np.asarray(blind._known_gravity(slope)), ctl.model_gravity(blind.ctrl))
+    got = ctl.known_gravity(blind.ctrl, 0.05, -0.02, blind.cfg.id_knows_slope)
+    np.testing.assert_array_equal(np.asarray(got), ctl.model_gravity(blind.ctrl))
