@@ -5,6 +5,7 @@
 # (--max-s) and writes its results; the processes are cut at LIMIT. Results are packed
 # into $OUT/oracle.tgz (unpack with tar -xzf).
 # Usage: scripts/gpu_oracle.sh [max_s] [limit_s] [episodes]
+# Env: JOBS, the searches to run (default "sim3_hard sim3 slope push").
 set -u
 MAX_S=${1:-300}
 LIMIT=${2:-420}
@@ -12,8 +13,10 @@ EPISODES=${3:-64}
 OUT=${OUT:-/tmp/out}
 . "$(dirname "$0")/gpu_jobs.sh"
 gpu_jobs_setup "${WORK:-/tmp/work}/oracle"
+JOBS=${JOBS:-sim3_hard sim3 slope push}
 job() {  # name args...
   local name=$1; shift
+  case " $JOBS " in *" $name "*) ;; *) return ;; esac
   launch "$name" python -m eval "$@" --max-s "$MAX_S" --out "$W/$name"
 }
 job sim3_hard oracle --scenario sim3_hard --episodes "$EPISODES" --candidates 128 --rounds 6 --batch 8192

@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# One link of a chain of GPU trainings: each preset in $PRESETS trains side by side on one
+# card for BUDGET s; a run folder found under $IN (carried from the previous link, e.g.
+# .gpu_in/runs) is continued with --resume, with the same settings. Optionally, the
+# agents' checkpoints are then evaluated on $EVAL_SCENARIOS (EVAL_EPISODES each) in what is
+# left of the DEADLINE. Results: $OUT/runs.tgz (run folders: config, checkpoints,
+# metrics), $OUT/evals.tgz, $OUT/logs.tgz. Unpack with `tar -xzf runs.tgz -C .gpu_in`.
+# Usage: scripts/gpu_train_chain.sh [budget_s] [deadline_s]
+# Env: PRESETS (default "approach3 hybrid"), IN (default .gpu_in/runs), NUM_ENVS (4096),
+#   PROFILE (a file of key=value lines passed to every training as --set; default
+#   scripts/train_profile_sim3.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256).
+set -u
+BUDGET=${1:-450}
+DEADLINE=${2:-560}
+PRESETS=${PRESETS:-approach3 hybrid}
+IN=${IN:-.gpu_in/runs}
+NUM_ENVS=${NUM_ENVS:-4096}
+PROFILE=${PROFILE:-scripts/train_profile_sim3.txt}
+EVAL_SCENARIOS=${EVAL_SCENARIOS:-}
+EVAL_EPISODES=${EVAL_EPISODES:-256}
+OUT=${OUT:-/tmp/out}
+T0=$(date +%s)
+left() { echo $((DEADLINE - ($(date +%s) - T0))); }
+. "$(dirname "$0")/gpu_jobs.sh"
+gpu_jobs_setup "${WORK:-/tmp/work}/chain"
+mkdir -p "$W/runs" "$W/evals"
+SETS=()
+while read -r kv; do
+  case "$kv" in ''|'#'*) continue ;; esac
+  SETS+=(--set "$kv")
+done < "$PROFILE"
+# hard cap: the budget is checked at checkpoint intervals, so a run may overrun it by one
+LIMIT=$((BUDGET + 60))
+for name in $PRESETS; do
+  RESUME=()
+  if [ -d "$IN/$name/checkpoints" ]; then
+    cp -r "$IN/$name" "$W/runs/$name" && RESUME=(--resume)
+  fi
+  launch "train_$name" python3 -m train --preset "$name" \
+    --out "$W/runs/$name" --num-envs "$NUM_ENVS" --timesteps 200000000 \
+    --set "max_train_s=$BUDGET" "${SETS[@]}" ${RESUME[@]+"${RESUME[@]}"}
+done
+wait "${PIDS[@]}"
+echo "training done after $(( $(date +%s) - T0 )) s"
+# checkpoints are kept whole; brax's step-0 checkpoint of a fresh run is dropped later
+tar -czf "$OUT/runs.tgz" -C "$W" runs
+PIDS=()
+T=$(left)
+if [ -n "$EVAL_SCENARIOS" ] && [ "$T" -gt 60 ]; then
+  LIMIT=$T
+  for name in $PRESETS; do
+    for s in $EVAL_SCENARIOS; do
+      launch "eval_${s}_$name" python3 -m eval scenario --checkpoint "$W/runs/$name" --scenario "$s" \
+        --episodes "$EVAL_EPISODES" --out "$W/evals/${s}_$name"
+    done
+  done
+  wait "${PIDS[@]}"
+  tar -czf "$OUT/evals.tgz" -C "$W" evals
+fi
+tar -czf "$OUT/logs.tgz" -C "$W" logs
+for f in "$W"/logs/*.log; do echo "== $f"; tail -c 600 "$f"; done
+echo "done after $(( $(date +%s) - T0 )) s"
