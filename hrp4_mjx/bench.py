@@ -39,9 +39,13 @@ def _batched(tree, batch: int):
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), tree)
 
 
-def run_bench(batch_sizes, ticks: int, log=print, on_row=None, robot: str = "hrp4") -> dict:
+def run_bench(batch_sizes, ticks: int, log=print, on_row=None, robot: str = "hrp4",
+              timing: str = "report") -> dict:
+    """Control ticks/s vs batch, with the stage split and raw mjx.step at the same batch.
+    timing: the step timing (config.STEP_TIMINGS); the default is the environment's, the
+    report's 40 / 30 / 150, whose 150-tick preview sizes the IS-MPC's QP."""
     robot = load_robot(robot)
-    ctrl = ctl.make_controller(robot)
+    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, timing=timing))
     plan = ctl.build_plan(ctrl, "straight")
     m = robot.mjx_model
     results = []
@@ -100,12 +104,13 @@ def run_bench(batch_sizes, ticks: int, log=print, on_row=None, robot: str = "hrp
             f"{row['mjx_step_steps_per_s']:.0f} steps/s, split {row['time_per_tick_ms']}")
         results.append(row)
         if on_row:
-            on_row(_summary(results))
-    return _summary(results)
+            on_row(_summary(results, timing))
+    return _summary(results, timing)
 
 
-def _summary(results) -> dict:
+def _summary(results, timing: str) -> dict:
     return {
+        "step_timing": timing,
         "device": str(jax.devices()[0].device_kind),
         "platform": jax.default_backend(),
         "jax_version": jax.__version__,
@@ -159,5 +164,10 @@ def run_env_bench(batch_sizes, agent_steps: int, approach: str = "approach3", lo
             f"{100 * row['env_overhead']:.1f}% over the bare controller loop")
         rows.append(row)
         if on_row:
-            on_row({"device": str(jax.devices()[0].device_kind), "approach": approach, "results": list(rows)})
-    return {"device": str(jax.devices()[0].device_kind), "approach": approach, "results": rows}
+            on_row(_env_summary(approach, cfg, rows))
+    return _env_summary(approach, cfg, rows)
+
+
+def _env_summary(approach: str, cfg, rows) -> dict:
+    return {"device": str(jax.devices()[0].device_kind), "approach": approach,
+            "step_timing": cfg.step_timing, "jax_version": jax.__version__, "results": list(rows)}

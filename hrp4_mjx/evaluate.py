@@ -38,6 +38,11 @@ from hrp4_mjx.env_config import EnvConfig, make_env_config
 from hrp4_mjx.scenarios import SCENARIOS
 
 DETECTION_HORIZON_TICKS = 100  # 1 s: a push not flagged by then counts as missed
+# the hybrid's p(act): "after a push" = the agent steps 1..5 after its onset (the 5 steps
+# the report's Fig. 21 shows the gate opening in); "quiet" = more than 20 agent steps
+# (2 s) after the last push, or before the first
+GATE_AFTER_PUSH = 5
+GATE_QUIET_AFTER = 20
 # fields of an agent's EnvConfig that define what it observes and how its action acts;
 # a scenario overrides only the disturbances, the plan, and the curriculum
 AGENT_FIELDS = ("robot", "step_timing", "ticks_per_step", "action_bound", "xi", "learn_xi", "xi_min",
@@ -216,6 +221,18 @@ def _episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, 
         m = new.metrics
         acc = dict(acc)
         acc["steps"] = acc["steps"] + live
+        # the hybrid's p(act) by context: the GATE_AFTER_PUSH agent steps after a push's
+        # onset (the agent first sees a push at the step after it), and quiet walking, no
+        # push for more than GATE_QUIET_AFTER agent steps (or none yet)
+        since = acc["steps_since_push"]
+        after = live & (since >= 1) & (since <= GATE_AFTER_PUSH)
+        quiet = live & (since > GATE_QUIET_AFTER)
+        acc["p_act_after_push_sum"] = acc["p_act_after_push_sum"] + after * p_act
+        acc["p_act_after_push_n"] = acc["p_act_after_push_n"] + after
+        acc["p_act_quiet_sum"] = acc["p_act_quiet_sum"] + quiet * p_act
+        acc["p_act_quiet_n"] = acc["p_act_quiet_n"] + quiet
+        # a push in this step's ticks: the next agent step is the first after it
+        acc["steps_since_push"] = jnp.where(new.metrics["pushes"] > 0, 1.0, since + 1.0)
         acc["interventions"] = acc["interventions"] + live * m["intervened"]
         acc["com_vel_error_sum"] = acc["com_vel_error_sum"] + live * m["com_vel_error"]
         acc["success"] = acc["success"] + (ended & ~terminated)
@@ -287,7 +304,8 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
 
     z = jnp.zeros((episodes,))
     acc = dict(steps=z, interventions=z, com_vel_error_sum=z, success=z, timeout=z,
-               **{f"reason/{r}": z for r in REASONS})
+               p_act_after_push_sum=z, p_act_after_push_n=z, p_act_quiet_sum=z, p_act_quiet_n=z,
+               steps_since_push=jnp.full((episodes,), 1e9), **{f"reason/{r}": z for r in REASONS})
     det = jax.vmap(lambda _: _init_detect())(z)
     finished = jnp.zeros((episodes,), bool)
 
@@ -351,6 +369,7 @@ def summarize(res: dict) -> dict:
         "footstep_deviation_m": {"mean": float(np.mean(res["footstep_dev_mean"])),
                                  "max": float(np.max(res["footstep_dev_max"]))},
         "com_velocity_error_mps": {"mean": float(np.mean(res["com_vel_error_sum"] / steps))},
+        "gate_p_act": _gate_stats(res),
         "interventions_per_episode": float(np.mean(res["interventions"])),
         "intervention_fraction": float(np.sum(res["interventions"]) / np.sum(steps)),
         "pushes_per_episode": float(np.mean(det["pushes"])),
@@ -364,6 +383,18 @@ def summarize(res: dict) -> dict:
         "wall_s": res["wall_s"],
         "device": str(jax.devices()[0].device_kind),
     }
+
+
+def _gate_stats(res: dict) -> dict:
+    """Mean p(act) after pushes and on quiet walking (all episodes; 0 for a policy
+    without a gate), and their ratio."""
+    n_after, n_quiet = float(np.sum(res["p_act_after_push_n"])), float(np.sum(res["p_act_quiet_n"]))
+    after = float(np.sum(res["p_act_after_push_sum"])) / n_after if n_after else None
+    quiet = float(np.sum(res["p_act_quiet_sum"])) / n_quiet if n_quiet else None
+    return {"after_push": after, "quiet": quiet,
+            "after_push_steps": int(n_after), "quiet_steps": int(n_quiet),
+            "after_push_steps_window": GATE_AFTER_PUSH, "quiet_after_steps": GATE_QUIET_AFTER,
+            "ratio": after / quiet if after is not None and quiet else None}
 
 
 def run_scenario(agent: Agent, scenario: str, episodes: int, seed: int = 0, record: int = 1,

@@ -28,6 +28,9 @@ _NO_PUSHES = dict(push_probability=0.0)
 
 SCENARIOS = {
     "sim1": dict(eval_plan="straight", **_PUSHES, **_FLAT),
+    # Sim 1 without pushes: quiet walking, where a footstep policy should leave the plan
+    # alone (the hybrid's "good tracking")
+    "sim1_quiet": dict(eval_plan="straight", **{**_PUSHES, **_NO_PUSHES}, **_FLAT),
     "sim2": dict(eval_plan="spot", **_PUSHES, **_FLAT),
     "sim3": dict(eval_plan="straight", **_PUSHES, fixed_slope_x=math.radians(SIM3_SLOPE_DEG[0]),
                  fixed_slope_y=math.radians(SIM3_SLOPE_DEG[1])),

@@ -48,7 +48,10 @@ def _forward_agent(value=0.25):
 
     def act(obs, key):
         return jnp.zeros(obs.shape[:-1] + (3,)).at[..., 0].set(value)
-    return evaluate.Agent(name="forward", env_cfg=base.env_cfg, act=act)
+
+    def gate_prob(obs):  # a p(act) that varies along the walk: the swing phase left
+        return 0.1 + 0.8 * obs[..., 2]
+    return evaluate.Agent(name="forward", env_cfg=base.env_cfg, act=act, gate_prob=gate_prob)
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +64,7 @@ def episodes():
                           push_ticks=10)
     push = evaluate.ForcedPush(step=np.array([-1, 8, -1]),
                                force=np.array([[0.0, 0, 0], [0.0, 400.0, 0], [0.0, 0, 0]]), body=0)
-    res = evaluate.run_episodes(cfg, _forward_agent(), 3, seed=0, record=2, forced_push=push, chunk=12)
+    res = evaluate.run_episodes(cfg, _forward_agent(), 3, seed=0, record=3, forced_push=push, chunk=12)
     return res, evaluate.summarize(res)
 
 
@@ -100,10 +103,27 @@ def test_residual_observer_flags_the_push_and_stays_quiet_otherwise(episodes):
     assert m["residual_observer"]["pushes_detected"] == 1
 
 
+def test_gate_p_act_after_pushes_and_on_quiet_walking(episodes):
+    """The summary's p(act) by context equals a hand loop over the recorded traces: ep 1
+    is pushed in agent step 8, so steps 9-13 are "after the push" and steps 0-8 (before
+    any push) quiet; eps 0 and 2 are quiet throughout."""
+    res, m = episodes
+    tr = res["trace"]
+    p, live = tr["p_act"], tr["live"].astype(bool)
+    assert np.ptp(p[0][live[0]]) > 0.3  # the stand-in p(act) does vary
+    after = [p[1, i] for i in range(9, 9 + evaluate.GATE_AFTER_PUSH) if live[1, i]]
+    quiet = list(p[0][live[0]]) + list(p[2][live[2]]) + [p[1, i] for i in range(9) if live[1, i]]
+    g = m["gate_p_act"]
+    assert g["after_push_steps"] == len(after) >= 1 and g["quiet_steps"] == len(quiet)
+    assert g["after_push"] == pytest.approx(np.mean(after), rel=1e-5)
+    assert g["quiet"] == pytest.approx(np.mean(quiet), rel=1e-5)
+    assert g["ratio"] == pytest.approx(np.mean(after) / np.mean(quiet), rel=1e-5)
+
+
 def test_traces_and_plots(episodes, tmp_path):
     res, _ = episodes
     tr = res["trace"]
-    assert tr["com_pos"].shape[:3] == (2, tr["live"].shape[1], 10)
+    assert tr["com_pos"].shape[:3] == (3, tr["live"].shape[1], 10)
     assert tr["live"][0].sum() == STEPS
     assert tr["push_active"][1].any() and not tr["push_active"][0].any()
     f_path, t_path = tmp_path / "footsteps.png", tmp_path / "ts.png"

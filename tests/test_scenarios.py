@@ -12,12 +12,15 @@ def test_scenarios_match_the_report():
     for name in SCENARIOS:
         cfg = scenario_config(name)
         lo, hi = curriculum.push_force_range(cfg.start_level, cfg)
-        if name == "sim5_slope":
+        if name in ("sim5_slope", "sim1_quiet"):
             assert cfg.push_probability == 0.0
         else:
             assert cfg.push_probability == 0.03 and (lo, hi) == (50.0, 150.0)
         assert not cfg.curriculum and cfg.disturbances
     assert scenario_config("sim1").eval_plan == "straight"
+    quiet = scenario_config("sim1_quiet")  # Sim 1 without its pushes, nothing else changed
+    assert {k: v for k, v in vars(quiet).items() if k != "push_probability"} == {
+        k: v for k, v in vars(scenario_config("sim1")).items() if k != "push_probability"}
     assert scenario_config("sim2").eval_plan == "spot"
     assert scenario_config("sim4").eval_plan == "validation"
     sim3 = scenario_config("sim3")

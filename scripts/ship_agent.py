@@ -1,0 +1,92 @@
+"""Ship a trained agent: copy a run folder's config, newest checkpoint and metrics into
+agents/<name>/, and store reference observations with the agent's deterministic actions
+(and the hybrid's p(act)) on them, so a CPU test can check that the shipped checkpoint is
+the one that produced them.
+
+    python scripts/ship_agent.py --run RUN_DIR --out agents/approach3 [--scenario sim3]
+
+The observations come from the agent itself walking the scenario (4 episodes, the first
+--steps agent steps), so they are the states the agent meets, pushes and slopes included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+
+KEEP = ("config.json", "summary.json", "metrics.csv", "train_metrics.csv")
+
+
+def copy_run(run_dir: str, out: str) -> int:
+    """Copies KEEP and the newest checkpoint folder; returns its step."""
+    from hrp4_mjx import training
+
+    found = training.latest_checkpoint(run_dir)
+    if found is None:
+        raise ValueError(f"--run {run_dir!r}: no checkpoint under {run_dir}/checkpoints")
+    path, step = found
+    os.makedirs(os.path.join(out, "checkpoints"), exist_ok=True)
+    for name in KEEP:
+        if os.path.exists(os.path.join(run_dir, name)):
+            shutil.copy2(os.path.join(run_dir, name), os.path.join(out, name))
+    dest = os.path.join(out, "checkpoints", os.path.basename(path))
+    shutil.rmtree(dest, ignore_errors=True)
+    shutil.copytree(path, dest)
+    return step
+
+
+def reference_observations(out: str, scenario: str, steps: int, episodes: int = 4, seed: int = 0):
+    """Rolls the shipped agent on the scenario and stores (obs, action, p_act) per step."""
+    import jax
+    import numpy as np
+
+    from hrp4_mjx import evaluate
+    from hrp4_mjx.env import HRP4Env
+
+    agent = evaluate.load_agent(out, deterministic=True)
+    env = HRP4Env(evaluate.scenario_env_config(agent, scenario))
+    reset, advance = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.advance))
+    act = jax.jit(agent.act)
+    state = reset(evaluate.episode_keys(seed, episodes))
+    key = jax.random.PRNGKey(seed)
+    obs, actions = [], []
+    for _ in range(steps):
+        key, sub = jax.random.split(key)
+        a = act(state.obs, sub)
+        obs.append(np.asarray(state.obs))
+        actions.append(np.asarray(a))
+        state, _ = advance(state, a)
+    obs, actions = np.concatenate(obs), np.concatenate(actions)
+    p_act = (np.asarray(jax.jit(agent.gate_prob)(obs)) if agent.gate_prob is not None
+             else np.zeros(len(obs), np.float32))
+    np.savez_compressed(os.path.join(out, "reference_actions.npz"), obs=obs, action=actions, p_act=p_act,
+                        scenario=scenario, seed=seed)
+    return obs, actions
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--run", required=True, help="run folder of a training (python -m train --out)")
+    p.add_argument("--out", required=True, help="the agent's folder, e.g. agents/approach3")
+    p.add_argument("--scenario", default="sim3", help="where the reference observations come from")
+    p.add_argument("--steps", type=int, default=40, help="agent steps per episode recorded")
+    args = p.parse_args(argv)
+    if not os.path.isdir(args.run):
+        print(f"error: --run {args.run!r} is not a folder", file=sys.stderr)
+        return 2
+    if args.steps < 1:
+        print(f"error: --steps {args.steps} must be >= 1", file=sys.stderr)
+        return 2
+    step = copy_run(args.run, args.out)
+    obs, actions = reference_observations(args.out, args.scenario, args.steps)
+    print(json.dumps({"agent": args.out, "checkpoint_step": step, "reference_obs": list(obs.shape),
+                      "mean_abs_action": float(abs(actions).mean())}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
