@@ -1,15 +1,96 @@
 """Entry points: `python -m eval walk | bench | bench-env | scenario | sweep-slope | sweep-push
 | oracle | oracle-sweep-slope | oracle-sweep-push | render | report`.
 
-Thin: flags -> config -> library call -> files.
+Thin: flags -> config -> library call -> files. Every flag is checked before --out is
+created or anything compiles; jax and mujoco are imported only inside the commands
+(--help is instant). The same thing has the same flag in every command: --checkpoint
+(run folders of trained agents), --push-body (the pushed body), --approach, --robot,
+--scenario, --plan, --episodes, --seed, --out.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import re
 import sys
+
+# hrp4_mjx.compat is cheap (no jax, no mujoco); importing it before mujoco.mjx drops MJX's
+# "Failed to import warp" notice (warp is optional and absent)
+from hrp4_mjx import compat  # noqa: F401
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Every optional flag's default in --help ("(default: off)" for a switch); a flag
+    whose default is None spells its default out in its help text."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("%(default)" in text or "(default:" in text or action.required or not action.option_strings
+                or action.default is None or action.default is argparse.SUPPRESS):
+            return text
+        if action.nargs == 0 and action.default is False:
+            return text + " (default: off)"
+        return text + " (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage block
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+_NEGATIVE = re.compile(r"^-\.?\d")
+
+
+def join_negative_values(argv):
+    """["--forces", "-100:100:50"] -> ["--forces=-100:100:50"]: argparse reads a value that
+    starts with '-' and is not a plain number (a grid, a vector) as a flag of its own."""
+    out, i = [], 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--":
+            return out + list(argv[i:])
+        if (tok.startswith("--") and "=" not in tok and i + 1 < len(argv)
+                and _NEGATIVE.match(argv[i + 1])):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(tok)
+            i += 1
+    return out
+
+
+class UsageError(ValueError):
+    """A bad flag value: one line on stderr, exit code 2."""
+
+
+def _int_at_least(low: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an int >= {low}, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be an int >= {low}, got {value}")
+        return value
+    parse.__name__ = f"int >= {low}"
+    return parse
+
+
+def check_out(path: str, is_file: bool = False) -> None:
+    """--out is a folder (or a file with is_file), or can be created as one: no regular
+    file (with is_file: no folder) in its place, none on its way."""
+    if is_file and os.path.isdir(path):
+        raise UsageError(f"--out {path!r} is an existing folder; give a file path")
+    if not is_file and os.path.exists(path) and not os.path.isdir(path):
+        raise UsageError(f"--out {path!r} is an existing file, not a folder")
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise UsageError(f"--out {path!r}: {parent!r} is a file, not a folder")
 
 
 def _plan_arg(text: str):
@@ -54,9 +135,14 @@ def cmd_walk(args) -> int:
                             push_force=args.push_force, push_tick=args.push_tick,
                             push_ticks=args.push_ticks, settle_ticks=args.settle_ticks,
                             id_knows_slope=not args.blind_id)
+    from hrp4_mjx import disturbances
+    from hrp4_mjx.plan import check_plan_rows
+
+    check_plan_rows(opts.plan)  # names, shapes, finite values, speed bounds
     robot = load_robot(args.robot)
     ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, timing=args.timing))
-    ctl.build_plan(ctrl, opts.plan)  # validate before compiling anything
+    ctl.build_plan(ctrl, opts.plan)  # the capacity too, before compiling anything
+    disturbances.body_id(robot, opts.push_body)
     os.makedirs(args.out, exist_ok=True)
 
     def progress(done, total):
@@ -84,8 +170,11 @@ def cmd_walk(args) -> int:
 
 def cmd_bench(args) -> int:
     from hrp4_mjx import bench
+    from hrp4_mjx.robots import robot_spec
 
+    robot_spec(args.robot)  # before --out is created
     os.makedirs(args.out, exist_ok=True)
+
     def write(result):  # after every batch size, so a cut-off run keeps what it measured
         with open(os.path.join(args.out, "bench.json"), "w") as f:
             json.dump(result, f, indent=2)
@@ -114,10 +203,13 @@ def cmd_bench_env(args) -> int:
 
 
 def _float_grid(text: str):
-    """"a,b,c" or "start:stop:step" (inclusive) -> list of floats >= 0."""
+    """"a,b,c" or "start:stop:step" (inclusive) -> list of finite floats >= 0 (magnitudes:
+    slope angles and push forces; the sweeps' directions cover the signs)."""
     try:
         if ":" in text:
             start, stop, step = (float(v) for v in text.split(":"))
+            if not (math.isfinite(start) and math.isfinite(stop) and math.isfinite(step)):
+                raise ValueError
             if step <= 0 or stop < start:
                 raise ValueError
             values = [start + i * step for i in range(int(round((stop - start) / step)) + 1)]
@@ -126,18 +218,22 @@ def _float_grid(text: str):
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected a,b,c or start:stop:step with step > 0, got {text!r}") from None
-    if not values or min(values) < 0:
-        raise argparse.ArgumentTypeError(f"grid values must be >= 0, got {text!r}")
+    if not values or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"grid values must be finite numbers, got {text!r}")
+    if min(values) < 0:
+        raise argparse.ArgumentTypeError(
+            f"grid values are magnitudes and must be >= 0 (the sweep's directions cover the signs), "
+            f"got {text!r}")
     return values
 
 
-def _agent(checkpoint):
+def _agent(checkpoint, flag="--checkpoint"):
     from hrp4_mjx import evaluate
 
     if checkpoint is None:
         return evaluate.nominal_agent()
     if not os.path.isdir(checkpoint):
-        raise ValueError(f"--checkpoint {checkpoint!r} is not a run folder")
+        raise UsageError(f"{flag} {checkpoint!r} is not a run folder")
     return evaluate.load_agent(checkpoint)
 
 
@@ -185,9 +281,22 @@ def cmd_scenario(args) -> int:
     return 0
 
 
+def _check_plan_name(plan: str) -> None:
+    from hrp4_mjx.plan import NAMED_PLANS
+
+    if plan not in NAMED_PLANS:
+        raise UsageError(f"--plan {plan!r}: unknown plan; choose one of {sorted(NAMED_PLANS)}")
+
+
 def cmd_sweep(args) -> int:
     from hrp4_mjx import evaluate
 
+    _check_plan_name(args.plan)
+    if args.command == "sweep-slope":  # the grids check their values: before --out is created
+        evaluate.slope_sweep_grid(args.angles, args.episodes)
+    else:
+        evaluate.push_sweep_grid(args.forces, args.episodes, directions=args.directions,
+                                 push_step=args.push_step, body=args.push_body)
     agents = [_agent(c) for c in (args.checkpoint or [None])]
     if args.nominal and args.checkpoint:
         agents.insert(0, evaluate.nominal_agent())
@@ -199,7 +308,7 @@ def cmd_sweep(args) -> int:
                                       log=_log)
         else:
             sw = evaluate.sweep_push(agent, args.forces, args.episodes, directions=args.directions,
-                                     plan=args.plan, push_step=args.push_step, body=args.body,
+                                     plan=args.plan, push_step=args.push_step, body=args.push_body,
                                      seed=args.seed, log=_log)
         sweeps.append(sw)
     kind = "slope" if args.command == "sweep-slope" else "push"
@@ -221,6 +330,8 @@ def cmd_oracle(args) -> int:
 
     from hrp4_mjx import evaluate, oracle
 
+    if args.command != "oracle":
+        _check_plan_name(args.plan)
     evaluate.nominal_agent(args.approach)
     overrides = {} if args.max_agent_steps is None else {"max_agent_steps": args.max_agent_steps}
     if args.command == "oracle":
@@ -232,7 +343,7 @@ def cmd_oracle(args) -> int:
             grid = evaluate.slope_sweep_grid(args.angles, args.episodes)
         else:
             grid = evaluate.push_sweep_grid(args.forces, args.episodes, directions=args.directions,
-                                            push_step=args.push_step, body=args.body)
+                                            push_step=args.push_step, body=args.push_body)
         summary, sweeps, res = oracle.oracle_sweep(grid, plan=args.plan, seed=args.seed, search=search,
                                                    approach=args.approach, log=_log, **overrides)
     os.makedirs(args.out, exist_ok=True)
@@ -315,7 +426,9 @@ def cmd_report(args) -> int:
         return 0
     from hrp4_mjx import evaluate
 
-    agents = [evaluate.nominal_agent()] + [_agent(r) for r in args.runs]
+    runs = [(c, "--checkpoint") for c in args.checkpoint or []] + [(r, "--runs") for r in args.runs or []]
+    trained = [_agent(r, flag) for r, flag in runs]  # a bad folder fails before anything runs
+    agents = [evaluate.nominal_agent()] + trained
     os.makedirs(args.out, exist_ok=True)
     rows, sections = [], []
     for scenario in args.scenarios:
@@ -428,97 +541,122 @@ def _name_list(text: str):
     return names
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m eval", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+def build_parser() -> argparse.ArgumentParser:
+    """Every command's flags. Imports nothing heavy (no jax, no mujoco)."""
+    from hrp4_mjx.env_config import APPROACHES
+    from hrp4_mjx.oracle_config import STRATEGIES, SearchConfig
+    from hrp4_mjx.scenarios import SCENARIOS
 
-    p = sub.add_parser("walk", help="walk a plan with the nominal controller (no agent)")
+    scenario_help = " | ".join(SCENARIOS)
+    parser = _Parser(prog="python -m eval", description=__doc__, formatter_class=_HelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=_Parser)
+
+    def command(name, helptext, fn):
+        p = sub.add_parser(name, help=helptext, description=helptext, formatter_class=_HelpFormatter)
+        p.set_defaults(fn=fn)
+        return p
+
+    def add_checkpoints(p, repeatable, nominal_help):
+        if repeatable:
+            p.add_argument("--checkpoint", nargs="+", action="extend", metavar="RUN",
+                           help=f"run folder(s) of trained agents (repeatable) "
+                                f"(default: none: {nominal_help})")
+        else:
+            p.add_argument("--checkpoint", metavar="RUN",
+                           help=f"run folder of a trained agent (default: none: {nominal_help})")
+
+    def add_push_body(p):
+        p.add_argument("--push-body", default="torso", help="torso | base (the pushed body)")
+        p.add_argument("--body", dest="push_body", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+    p = command("walk", "walk a plan with the nominal controller (no agent)", cmd_walk)
     p.add_argument("--plan", type=_plan_arg, default="straight",
-                   help="plan name or JSON list of [vx, vy, omega]")
+                   help="plan name (hrp4_mjx.plan.NAMED_PLANS) or JSON list of [vx, vy, omega] "
+                        "(|(vx, vy)| <= 1 m/s, |omega| <= 2 rad/s)")
     p.add_argument("--robot", default="hrp4", help="hrp4 | talos")
-    p.add_argument("--num-envs", type=int, default=4)
-    p.add_argument("--out", required=True)
+    p.add_argument("--num-envs", type=int, default=4, help="robots walking the plan in one batch")
+    p.add_argument("--out", required=True, help="folder: metrics.json, footsteps.png")
     p.add_argument("--slope-x-deg", type=float, default=0.0, help="floor tilt about x")
     p.add_argument("--slope-y-deg", type=float, default=0.0, help="floor tilt about y")
-    p.add_argument("--push-body", default="torso")
-    p.add_argument("--push-force", type=_floats3, default=(0.0, 0.0, 0.0), help="fx,fy,fz in N")
-    p.add_argument("--push-tick", type=int, default=0)
-    p.add_argument("--push-ticks", type=int, default=0, help="push duration (0 = no push)")
-    p.add_argument("--settle-ticks", type=int, default=200)
+    p.add_argument("--push-body", default="torso", help="torso | base | a body name of the robot")
+    p.add_argument("--push-force", type=_floats3, default="0,0,0", help="fx,fy,fz in N (world frame)")
+    p.add_argument("--push-tick", type=int, default=0, help="first control tick of the push")
+    p.add_argument("--push-ticks", type=int, default=0, help="push duration in ticks (0 = no push)")
+    p.add_argument("--settle-ticks", type=int, default=200, help="ticks walked after the plan ends")
     p.add_argument("--timing", choices=("reference", "report"), default="reference",
                    help="step timing: the reference CPU controller's 70/30/100 ticks (single, double "
                         "support, preview), which the walk table compares against, or the report's 40/30/150")
     p.add_argument("--blind-id", action="store_true",
-                   help="the ID assumes vertical gravity on a slope (default: it knows the slope)")
-    p.set_defaults(fn=cmd_walk)
+                   help="the ID assumes vertical gravity on a slope (default: off: it knows the slope)")
 
-    p = sub.add_parser("bench", help="control ticks/s vs batch size, with raw mjx.step")
-    p.add_argument("--num-envs", type=_int_list, default=[1, 1024, 4096, 8192])
-    p.add_argument("--ticks", type=int, default=200)
+    p = command("bench", "control ticks/s vs batch size, with raw mjx.step", cmd_bench)
+    p.add_argument("--num-envs", type=_int_list, default="1,1024,4096,8192", help="batch sizes, a,b,c")
+    p.add_argument("--ticks", type=_int_at_least(1), default=200, help="control ticks timed per batch size")
     p.add_argument("--robot", default="hrp4", help="hrp4 | talos")
-    p.add_argument("--out", required=True)
-    p.set_defaults(fn=cmd_bench)
+    p.add_argument("--out", required=True, help="folder: bench.json")
 
-    p = sub.add_parser("bench-env", help="RL environment agent steps/s vs batch size")
-    p.add_argument("--num-envs", type=_int_list, default=[4096, 8192])
-    p.add_argument("--agent-steps", type=int, default=50)
-    p.add_argument("--approach", default="approach3")
-    p.add_argument("--out", required=True)
-    p.set_defaults(fn=cmd_bench_env)
+    p = command("bench-env", "RL environment agent steps/s vs batch size", cmd_bench_env)
+    p.add_argument("--num-envs", type=_int_list, default="4096,8192", help="batch sizes, a,b,c")
+    p.add_argument("--agent-steps", type=_int_at_least(1), default=50,
+                   help="agent steps timed per batch size")
+    p.add_argument("--approach", default="approach3", choices=tuple(APPROACHES), help="env preset")
+    p.add_argument("--out", required=True, help="folder: bench_env.json")
 
-    p = sub.add_parser("scenario", help="success rate and the report's plots on a scenario")
-    p.add_argument("--checkpoint", help="run folder of a trained agent (none = nominal IS-MPC)")
-    p.add_argument("--scenario", required=True,
-                   help="sim1 | sim2 | sim3 | sim3_hard | sim4 | sim5_pushes | sim5_slope")
-    p.add_argument("--episodes", type=int, default=256)
-    p.add_argument("--seed", type=int, default=0)
+    p = command("scenario", "success rate and the report's plots on a scenario", cmd_scenario)
+    add_checkpoints(p, False, "the nominal IS-MPC")
+    p.add_argument("--scenario", required=True, help=scenario_help)
+    p.add_argument("--episodes", type=int, default=256, help="episodes, in one batch")
+    p.add_argument("--seed", type=int, default=0, help="the episodes' seed")
     p.add_argument("--residual-gate", action="store_true",
                    help="the agent acts only while the residual observer flags a disturbance")
-    p.add_argument("--out", required=True)
-    p.set_defaults(fn=cmd_scenario)
+    p.add_argument("--out", required=True, help="folder: metrics.json, footsteps.png, time_series.png")
 
     for name, helptext in (("sweep-slope", "maximum slope per direction (Figs. 22-23)"),
                            ("sweep-push", "maximum push per direction (Fig. 24)")):
-        p = sub.add_parser(name, help=helptext)
-        p.add_argument("--checkpoint", action="append", help="run folder (repeatable; none = nominal)")
+        p = command(name, helptext, cmd_sweep)
+        add_checkpoints(p, True, "the nominal IS-MPC")
         p.add_argument("--nominal", action="store_true", help="also sweep the nominal IS-MPC")
         p.add_argument("--episodes", type=int, default=16, help="episodes per grid point")
-        p.add_argument("--plan", default="straight")
-        p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--out", required=True)
+        p.add_argument("--plan", default="straight", help="plan name (hrp4_mjx.plan.NAMED_PLANS)")
+        p.add_argument("--seed", type=int, default=0, help="the episodes' seed")
+        p.add_argument("--out", required=True, help="folder: sweep_<kind>.json, sweep_<kind>.png")
         if name == "sweep-slope":
-            p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:0.5"), help="degrees")
+            p.add_argument("--angles", type=_float_grid, default="0:8:0.5",
+                           help="degrees >= 0, a,b,c or start:stop:step (inclusive), per direction")
         else:
-            p.add_argument("--forces", type=_float_grid, default=_float_grid("0:1000:50"),
-                           help="N, one-tick pushes (EnvConfig.push_ticks)")
-            p.add_argument("--directions", type=int, default=8)
-            p.add_argument("--push-step", type=int, default=40, help="agent step of the push")
-            p.add_argument("--body", default="torso", help="torso | base")
-        p.set_defaults(fn=cmd_sweep)
+            p.add_argument("--forces", type=_float_grid, default="0:1000:50",
+                           help="N >= 0, a,b,c or start:stop:step (inclusive), per direction; "
+                                "one push of EnvConfig.push_ticks ticks")
+            p.add_argument("--directions", type=_int_at_least(1), default=8,
+                           help="horizontal push directions, evenly spaced")
+            p.add_argument("--push-step", type=_int_at_least(0), default=40, help="agent step of the push")
+            add_push_body(p)
 
-    from hrp4_mjx.oracle_config import STRATEGIES, SearchConfig
-
+    d = SearchConfig()
     for name, helptext in (("oracle", "footstep-search oracle: the most any footstep policy can do"),
                            ("oracle-sweep-slope", "the oracle on sweep-slope's episodes (slope polygon)"),
                            ("oracle-sweep-push", "the oracle on sweep-push's episodes (push polygon)")):
-        p = sub.add_parser(name, help=helptext, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        p = command(name, helptext, cmd_oracle)
         if name == "oracle":
-            p.add_argument("--scenario", required=True,
-                           help="sim1 | sim2 | sim3 | sim3_hard | sim4 | sim5_pushes | sim5_slope")
+            p.add_argument("--scenario", required=True, help=scenario_help)
             p.add_argument("--episodes", type=int, default=64,
                            help="episodes 0..N-1 (episode e is the scenario command's episode e)")
         else:
             p.add_argument("--episodes", type=int, default=4, help="episodes per grid point")
-            p.add_argument("--plan", default="straight")
+            p.add_argument("--plan", default="straight", help="plan name (hrp4_mjx.plan.NAMED_PLANS)")
             if name == "oracle-sweep-slope":
-                p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:0.5"), help="degrees")
+                p.add_argument("--angles", type=_float_grid, default="0:8:0.5",
+                               help="degrees >= 0, a,b,c or start:stop:step (inclusive)")
             else:
-                p.add_argument("--forces", type=_float_grid, default=_float_grid("0:1500:100"), help="N")
-                p.add_argument("--directions", type=int, default=8)
-                p.add_argument("--push-step", type=int, default=40, help="agent step of the push")
-                p.add_argument("--body", default="torso", help="torso | base")
-        d = SearchConfig()
-        p.add_argument("--approach", default="approach3",
+                p.add_argument("--forces", type=_float_grid, default="0:1500:100",
+                               help="N >= 0, a,b,c or start:stop:step (inclusive)")
+                p.add_argument("--directions", type=_int_at_least(1), default=8,
+                               help="horizontal push directions, evenly spaced")
+                p.add_argument("--push-step", type=_int_at_least(0), default=40,
+                               help="agent step of the push")
+                add_push_body(p)
+        p.add_argument("--approach", default="approach3", choices=tuple(APPROACHES),
                        help="action layout searched (hrp4_mjx.env_config.APPROACHES)")
         p.add_argument("--seed", type=int, default=0,
                        help="the episodes' seed (as the scenario / sweep commands)")
@@ -534,47 +672,62 @@ def main(argv=None) -> int:
         p.add_argument("--batch", type=int, default=d.batch, help="envs per simulator call (memory bound)")
         p.add_argument("--search-seed", type=int, default=d.seed, help="the search's own randomness")
         p.add_argument("--max-s", type=float, default=d.max_s,
-                       help="wall-clock budget in s: no round starts after it (results are still written)")
+                       help="wall-clock budget in s: no round starts after it (results are still written) "
+                            "(default: none: no budget)")
         p.add_argument("--max-agent-steps", type=int, default=None,
-                       help="cut episodes at this many agent steps (success = not terminated by then)")
+                       help="cut episodes at this many agent steps (success = not terminated by then) "
+                            "(default: none: the scenario's EnvConfig.max_agent_steps)")
         p.add_argument("--out", required=True,
                        help="folder: oracle.json, best_actions.npz (+ sweep_<kind>.json/png)")
-        p.set_defaults(fn=cmd_oracle)
 
-    p = sub.add_parser("render", help="headless mp4 of one scenario episode (EGL / OSMesa)")
-    p.add_argument("--checkpoint", help="run folder of a trained agent (none = nominal IS-MPC)")
-    p.add_argument("--scenario", required=True)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--residual-gate", action="store_true")
-    p.add_argument("--stride", type=int, default=4, help="render every k-th tick (4 -> 25 fps)")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p = command("render", "headless mp4 of one scenario episode (EGL / OSMesa)", cmd_render)
+    add_checkpoints(p, False, "the nominal IS-MPC")
+    p.add_argument("--scenario", required=True, help=scenario_help)
+    p.add_argument("--seed", type=int, default=0, help="the episodes' seed (episode 0 is rendered)")
+    p.add_argument("--residual-gate", action="store_true",
+                   help="the agent acts only while the residual observer flags a disturbance")
+    p.add_argument("--stride", type=_int_at_least(1), default=4, help="render every k-th tick (4 -> 25 fps)")
+    p.add_argument("--width", type=int, default=640, help="pixels, even")
+    p.add_argument("--height", type=int, default=480, help="pixels, even")
     p.add_argument("--out", required=True, help="video path (.mp4)")
-    p.set_defaults(fn=cmd_render)
 
-    p = sub.add_parser("report", help="every scenario table, sweep and figure, with an index page")
-    p.add_argument("--runs", nargs="*", default=[], help="run folders of trained agents (nominal always)")
-    p.add_argument("--scenarios", type=_name_list,
-                   default=_name_list("sim1,sim2,sim3,sim3_hard,sim4,sim5_pushes,sim5_slope"))
-    p.add_argument("--episodes", type=int, default=256)
-    p.add_argument("--sweep-episodes", type=int, default=16, help="per sweep point (0: no sweeps)")
-    p.add_argument("--angles", type=_float_grid, default=_float_grid("0:8:0.5"))
-    p.add_argument("--forces", type=_float_grid, default=_float_grid("0:1000:50"))
-    p.add_argument("--seed", type=int, default=0)
+    p = command("report", "every scenario table, sweep and figure, with an index page", cmd_report)
+    add_checkpoints(p, True, "the nominal IS-MPC only; it is always included")
+    p.add_argument("--runs", nargs="*", action="extend", metavar="RUN", help=argparse.SUPPRESS)  # old name
+    p.add_argument("--scenarios", type=_name_list, help="scenario names, a,b,c",
+                   default="sim1,sim2,sim3,sim3_hard,sim4,sim5_pushes,sim5_slope")
+    p.add_argument("--episodes", type=int, default=256, help="episodes per scenario and agent")
+    p.add_argument("--sweep-episodes", type=_int_at_least(0), default=16,
+                   help="episodes per sweep point (0: no sweeps)")
+    p.add_argument("--angles", type=_float_grid, default="0:8:0.5",
+                   help="slope sweep, degrees >= 0, a,b,c or start:stop:step")
+    p.add_argument("--forces", type=_float_grid, default="0:1000:50",
+                   help="push sweep, N >= 0, a,b,c or start:stop:step")
+    p.add_argument("--seed", type=int, default=0, help="the episodes' seed")
     p.add_argument("--collect", action="store_true",
                    help="run nothing: rebuild the table and index from the results already under --out")
-    p.add_argument("--out", required=True)
-    p.set_defaults(fn=cmd_report)
+    p.add_argument("--out", required=True, help="folder: table.md, table.json, index.html, figures")
+    return parser
 
-    args = parser.parse_args(argv)
-    if getattr(args, "episodes", 1) < 1:
-        parser.error(f"--episodes must be >= 1, got {args.episodes}")
-    if getattr(args, "scenario", None) is not None:
-        from hrp4_mjx.scenarios import SCENARIOS
 
-        if args.scenario not in SCENARIOS:
-            parser.error(f"--scenario {args.scenario!r}: choose one of {sorted(SCENARIOS)}")
+def parse_args(argv=None):
+    """(parser, namespace) of a command line; flag errors exit 2 with one line on stderr."""
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return parser, parser.parse_args(join_negative_values(argv))
+
+
+def main(argv=None) -> int:
+    parser, args = parse_args(argv)
     try:
+        if getattr(args, "episodes", 1) < 1:
+            raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
+        if getattr(args, "scenario", None) is not None:
+            from hrp4_mjx.scenarios import SCENARIOS
+
+            if args.scenario not in SCENARIOS:
+                raise UsageError(f"--scenario {args.scenario!r}: choose one of {sorted(SCENARIOS)}")
+        check_out(args.out, is_file=args.command == "render")
         return args.fn(args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)

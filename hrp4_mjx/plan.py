@@ -24,7 +24,8 @@ foot, start tick and open-ended timing); timing clamps the step index to ``n - 1
 they are never reached.
 
 All functions are pure JAX (jittable, vmappable) except :func:`build_plan`, the
-Python-level front door that validates its input.
+Python-level front door that validates its input (:func:`check_plan_rows`: names, shapes,
+finite values, and the speed bounds ``MAX_PLAN_SPEED_MPS`` / ``MAX_PLAN_YAW_RATE_RPS``).
 """
 
 from __future__ import annotations
@@ -184,6 +185,13 @@ def make_plan(vrefs, num_steps, init_left, init_right, cfg: ControllerConfig) ->
 
 PlanSpec = Union[str, Sequence[Sequence[float]], np.ndarray]
 
+# Bounds on a user plan's velocity references, generous for a humanoid (the named plans
+# stay within 0.15 m/s and 0.2 rad/s; at the nominal 1 s per step, 1 m/s is a 1 m step):
+# |(vx, vy)| <= MAX_PLAN_SPEED_MPS and |omega| <= MAX_PLAN_YAW_RATE_RPS. Beyond them the
+# planner would place footsteps the robot cannot reach; build_plan rejects such a plan.
+MAX_PLAN_SPEED_MPS = 1.0
+MAX_PLAN_YAW_RATE_RPS = 2.0
+
 
 def _check_pose(name, value):
     arr = np.asarray(value, dtype=np.float64)
@@ -192,6 +200,46 @@ def _check_pose(name, value):
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return arr
+
+
+def check_plan_rows(spec: PlanSpec) -> list:
+    """The (vx, vy, omega) rows of a plan spec, validated (no capacity check: that needs
+    the controller's config; build_plan does it). Cheap: plain Python, nothing compiled.
+
+    Raises:
+      ValueError naming the offending value: unknown name, empty plan, a row that is not
+      a triple of numbers, a non-finite value, |(vx, vy)| > MAX_PLAN_SPEED_MPS or
+      |omega| > MAX_PLAN_YAW_RATE_RPS.
+    """
+    if isinstance(spec, str):
+        if spec not in NAMED_PLANS:
+            raise ValueError(f"unknown plan name {spec!r}; known: {sorted(NAMED_PLANS)}")
+        rows = NAMED_PLANS[spec]
+    else:
+        rows = list(spec)
+    if len(rows) == 0:
+        raise ValueError(f"plan is empty ({spec!r}): need at least one footstep")
+    checked = []
+    for i, row in enumerate(rows):
+        try:
+            vals = [float(v) for v in row]
+        except (TypeError, ValueError):
+            raise ValueError(f"footstep {i}: {row!r} is not a (vx, vy, omega) triple "
+                             "of numbers") from None
+        if len(vals) != 3:
+            raise ValueError(f"footstep {i}: {row!r} is not a (vx, vy, omega) triple "
+                             f"(has {len(vals)} values)")
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"footstep {i}: {row!r} has a non-finite value")
+        vx, vy, omega = vals
+        if math.hypot(vx, vy) > MAX_PLAN_SPEED_MPS:
+            raise ValueError(f"footstep {i}: {row!r}: speed |(vx, vy)| = {math.hypot(vx, vy):g} m/s "
+                             f"exceeds {MAX_PLAN_SPEED_MPS:g} m/s")
+        if abs(omega) > MAX_PLAN_YAW_RATE_RPS:
+            raise ValueError(f"footstep {i}: {row!r}: yaw rate |omega| = {abs(omega):g} rad/s "
+                             f"exceeds {MAX_PLAN_YAW_RATE_RPS:g} rad/s")
+        checked.append(tuple(vals))
+    return checked
 
 
 def build_plan(spec: PlanSpec, init_left, init_right, cfg: ControllerConfig) -> Plan:
@@ -205,33 +253,15 @@ def build_plan(spec: PlanSpec, init_left, init_right, cfg: ControllerConfig) -> 
 
     Raises:
       ValueError: unknown name, empty plan, a row that is not a triple of numbers, a
-        non-finite value, more steps than ``cfg.plan_capacity``, or a bad initial pose.
-        The message names the offending value.
+        non-finite value, a speed or yaw rate beyond the bounds above, more steps than
+        ``cfg.plan_capacity``, or a bad initial pose. The message names the offending value.
     """
-    if isinstance(spec, str):
-        if spec not in NAMED_PLANS:
-            raise ValueError(f"unknown plan name {spec!r}; known: {sorted(NAMED_PLANS)}")
-        rows = NAMED_PLANS[spec]
-    else:
-        rows = list(spec)
-    if len(rows) == 0:
-        raise ValueError(f"plan is empty ({spec!r}): need at least one footstep")
+    rows = check_plan_rows(spec)
     if len(rows) > cfg.plan_capacity:
         raise ValueError(f"plan has {len(rows)} footsteps, more than "
                          f"cfg.plan_capacity = {cfg.plan_capacity}")
     vrefs = np.zeros((cfg.plan_capacity, 3), np.float64)
-    for i, row in enumerate(rows):
-        try:
-            vals = [float(v) for v in row]
-        except (TypeError, ValueError):
-            raise ValueError(f"footstep {i}: {row!r} is not a (vx, vy, omega) triple "
-                             "of numbers") from None
-        if len(vals) != 3:
-            raise ValueError(f"footstep {i}: {row!r} is not a (vx, vy, omega) triple "
-                             f"(has {len(vals)} values)")
-        if not all(math.isfinite(v) for v in vals):
-            raise ValueError(f"footstep {i}: {row!r} has a non-finite value")
-        vrefs[i] = vals
+    vrefs[:len(rows)] = rows
     init_left = _check_pose("init_left", init_left)
     init_right = _check_pose("init_right", init_right)
     return make_plan(jnp.asarray(vrefs, jnp.float32), len(rows), init_left, init_right, cfg)

@@ -26,7 +26,20 @@ import mujoco
 import numpy as np
 
 PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
-MJCF_DIR = os.path.join(os.path.dirname(PACKAGE_DIR), "mjcf")
+
+
+def _mjcf_dir() -> str:
+    """The HRP-4 model folder: hrp4_mjx/mjcf/, where a wheel ships it (pyproject.toml maps
+    the repository's mjcf/ to the package data hrp4_mjx.mjcf), else the repository's
+    mjcf/ (a checkout or an editable install)."""
+    candidates = (os.path.join(PACKAGE_DIR, "mjcf"), os.path.join(os.path.dirname(PACKAGE_DIR), "mjcf"))
+    for folder in candidates:
+        if os.path.isfile(os.path.join(folder, "scene.xml")):
+            return folder
+    return candidates[-1]  # MuJoCo's error then names the missing file
+
+
+MJCF_DIR = _mjcf_dir()
 HRP4_SCENE_XML = os.path.join(MJCF_DIR, "scene.xml")
 
 

@@ -132,3 +132,321 @@ def test_report_collect_rebuilds_table_and_index_from_parallel_results(tmp_path)
     empty.mkdir()
     out = _run("report", "--collect", "--out", str(empty))
     assert out.returncode == 2 and "no metrics.json" in out.stderr
+
+
+# ---------------------------------------------------------------- CLI behaviour
+# In-process where possible (main(argv) / the parsers); nothing here compiles a JAX program.
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import textwrap  # noqa: E402
+
+from eval import __main__ as eval_cli  # noqa: E402
+from train import __main__ as train_cli  # noqa: E402
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _subcommands():
+    sub = next(a for a in eval_cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+def _shown_flags(parser):
+    """Optional flags listed in --help (not -h, not hidden aliases)."""
+    return [a for a in parser._actions if a.option_strings and a.help is not argparse.SUPPRESS
+            and not isinstance(a, argparse._HelpAction)]
+
+
+def _err_line(capsys):
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+def test_help_shows_every_default():
+    parsers = {"train": train_cli.build_parser(), **_subcommands()}
+    assert len(parsers) == 12
+    for name, parser in parsers.items():
+        formatter = parser._get_formatter()
+        for action in _shown_flags(parser):
+            if action.required or "(required" in action.help:  # train's --out: not with --list-keys
+                continue
+            text = formatter._get_help_string(action)
+            assert "(default:" in text, f"{name} {action.option_strings[0]}: {text!r}"
+    # string defaults are shown as typed, and still parsed by the flag's type
+    text = _subcommands()["sweep-slope"].format_help()
+    assert "(default: 0:8:0.5)" in text
+    _, args = eval_cli.parse_args(["sweep-slope", "--out", "x"])
+    assert args.angles[:3] == [0.0, 0.5, 1.0] and len(args.angles) == 17
+
+
+_IMPORTS_AFTER_HELP = textwrap.dedent("""
+    import contextlib, io, sys, time
+    from eval import __main__ as ev
+    from train import __main__ as tr
+    t = time.perf_counter()
+    for mod, argv in [(tr, ["--help"]), (ev, ["--help"])] + [(ev, [c, "--help"]) for c in {cmds!r}]:
+        with contextlib.redirect_stdout(io.StringIO()):
+            try:
+                mod.main(argv)
+            except SystemExit:
+                pass
+    heavy = sorted({{m.split(".")[0] for m in sys.modules}} & {{"jax", "jaxlib", "mujoco", "brax", "flax"}})
+    print(heavy, time.perf_counter() - t)
+""")
+
+
+def test_help_imports_no_jax_or_mujoco():
+    cmds = sorted(_subcommands())
+    out = subprocess.run([sys.executable, "-c", _IMPORTS_AFTER_HELP.format(cmds=cmds)], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    heavy, seconds = out.stdout.rsplit("]", 1)
+    assert heavy + "]" == "[]", out.stdout
+    assert float(seconds) < 5.0  # every --help together (jax + mujoco alone take ~2.5 s)
+    text = subprocess.run([sys.executable, "-m", "train", "--help"], cwd=REPO, capture_output=True,
+                          text=True, timeout=60)
+    assert text.returncode == 0 and "(default: approach3)" in text.stdout and not text.stderr
+
+
+def test_list_keys_prints_every_set_key_with_type_and_default(capsys):
+    import dataclasses
+
+    from hrp4_mjx import training
+    from hrp4_mjx.env_config import EnvConfig
+
+    def listed(argv):
+        assert train_cli.main(argv) == 0
+        return {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()
+                if line.startswith("  ")}
+
+    rows = listed(["--list-keys"])
+    keys = {f.name for f in dataclasses.fields(training.TrainConfig)} - set(train_cli.FLAG_KEYS)
+    keys |= {f.name for f in dataclasses.fields(EnvConfig)}
+    assert set(rows) == keys
+    assert rows["learning_rate"] == ["float", "0.001"]
+    assert rows["xi"] == ["float", "0.9"]  # under the default preset, approach3
+    assert rows["push_force_max"] == ["float", "150.0"]
+    assert "num_envs" not in rows
+    assert listed(["--list-keys", "--preset", "approach1"])["xi"] == ["float", "0.0"]
+
+
+@pytest.mark.parametrize("item, needle", [
+    ("num_envs=8", "--num-envs"),
+    ("num_timesteps=100", "--timesteps"),
+    ("seed=1", "--seed"),
+    ("preset=hybrid", "--preset"),
+    ("lerning_rate=1e-3", "learning_rate"),
+    ("novalue", "KEY=VALUE"),
+])
+def test_train_set_names_the_right_flag(tmp_path, capsys, item, needle):
+    assert train_cli.main(["--out", str(tmp_path / "run"), "--set", item]) == 2
+    assert needle in _err_line(capsys)
+    assert not (tmp_path / "run").exists()
+
+
+def _fake_run(root, step=100, preset="approach3"):
+    (root / "checkpoints" / f"{step:012d}").mkdir(parents=True)
+    (root / "config.json").write_text(json.dumps({"train": {"preset": preset}, "env": {}}))
+    return root
+
+
+def test_train_resume_errors_are_one_line_before_anything_is_written(tmp_path, capsys):
+    missing = tmp_path / "missing"
+    assert train_cli.main(["--out", str(missing), "--resume"]) == 2
+    assert "no checkpoint" in _err_line(capsys) and not missing.exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert train_cli.main(["--out", str(empty), "--resume"]) == 2
+    assert "no checkpoint" in _err_line(capsys)
+
+    run = _fake_run(tmp_path / "run", step=100, preset="approach3")
+    config = (run / "config.json").read_text()
+    assert train_cli.main(["--out", str(run), "--resume", "--preset", "hybrid"]) == 2
+    err = _err_line(capsys)
+    assert "approach3" in err and "hybrid" in err
+    assert train_cli.main(["--out", str(run), "--resume", "--timesteps", "100"]) == 2
+    err = _err_line(capsys)
+    assert "100" in err and "--timesteps" in err
+    # a run folder is not restarted silently
+    assert train_cli.main(["--out", str(run), "--timesteps", "1000"]) == 2
+    assert "--resume" in _err_line(capsys)
+    assert (run / "config.json").read_text() == config  # never rewritten
+
+
+def test_train_resume_value_errors_of_train_exit_2(tmp_path, capsys, monkeypatch):
+    from hrp4_mjx import training
+
+    def fail(message):
+        def train(*args, **kwargs):
+            raise ValueError(message)
+        return train
+
+    monkeypatch.setattr(training, "train", fail("--resume: the checkpoint is at step 9 >= num_timesteps"))
+    assert train_cli.main(["--out", str(tmp_path / "a")]) == 2
+    assert "step 9" in _err_line(capsys)
+    monkeypatch.setattr(training, "train", fail("a bug, not a flag"))
+    with pytest.raises(ValueError, match="a bug"):  # keeps its traceback
+        train_cli.main(["--out", str(tmp_path / "b")])
+
+
+def test_out_naming_a_file_is_refused(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert train_cli.main(["--out", str(afile)]) == 2
+    assert "afile" in _err_line(capsys)
+    assert eval_cli.main(["scenario", "--scenario", "sim1", "--out", str(afile)]) == 2
+    assert "existing file" in _err_line(capsys)
+    assert eval_cli.main(["bench", "--out", str(afile / "sub")]) == 2
+    assert "afile" in _err_line(capsys)
+    assert eval_cli.main(["render", "--scenario", "sim1", "--out", str(tmp_path)]) == 2
+    assert "folder" in _err_line(capsys)
+    assert afile.read_text() == "x"
+
+
+def test_report_run_folder_error_names_the_flag_used(tmp_path, capsys):
+    nope = str(tmp_path / "nope")
+    assert eval_cli.main(["report", "--runs", nope, "--out", str(tmp_path / "r")]) == 2
+    err = _err_line(capsys)
+    assert err.startswith("error: --runs ") and nope in err
+    assert eval_cli.main(["report", "--checkpoint", nope, "--out", str(tmp_path / "r")]) == 2
+    assert _err_line(capsys).startswith("error: --checkpoint ")
+    assert not (tmp_path / "r").exists()
+
+
+def test_same_flags_across_commands_old_spellings_hidden():
+    _, a = eval_cli.parse_args(["report", "--checkpoint", "r1", "r2", "--checkpoint", "r3", "--out", "o"])
+    assert a.checkpoint == ["r1", "r2", "r3"] and a.runs is None
+    _, a = eval_cli.parse_args(["report", "--runs", "r1", "r2", "--out", "o"])  # README's spelling
+    assert a.runs == ["r1", "r2"]
+    _, a = eval_cli.parse_args(["sweep-slope", "--checkpoint", "r1", "--checkpoint", "r2", "--out", "o"])
+    assert a.checkpoint == ["r1", "r2"]
+    for cmd in ("sweep-push", "oracle-sweep-push"):
+        assert eval_cli.parse_args([cmd, "--out", "o"])[1].push_body == "torso"
+        assert eval_cli.parse_args([cmd, "--push-body", "base", "--out", "o"])[1].push_body == "base"
+        assert eval_cli.parse_args([cmd, "--body", "base", "--out", "o"])[1].push_body == "base"
+    subs = _subcommands()
+    for name, parser in subs.items():
+        flags = {s for a in _shown_flags(parser) for s in a.option_strings}
+        assert "--body" not in flags and "--runs" not in flags, name
+        if "--checkpoint" in {s for a in parser._actions for s in a.option_strings}:
+            assert "--checkpoint" in flags
+    assert "--runs" not in subs["report"].format_help()
+    assert "--push-body" in subs["walk"].format_help() and "--push-body" in subs["sweep-push"].format_help()
+
+
+def test_negative_values_and_magnitudes(tmp_path, capsys):
+    _, a = eval_cli.parse_args(["walk", "--push-force", "-10,0,0", "--slope-x-deg", "-3", "--out", "o"])
+    assert a.push_force == (-10.0, 0.0, 0.0) and a.slope_x_deg == -3.0
+    for argv in (["--forces", "-100:100:50"], ["--forces=-100:100:50"]):
+        with pytest.raises(SystemExit) as e:
+            eval_cli.parse_args(["sweep-push", *argv, "--out", str(tmp_path / "p")])
+        assert e.value.code == 2
+        err = _err_line(capsys)
+        assert "-100:100:50" in err and ">= 0" in err and "expected one argument" not in err
+    with pytest.raises(SystemExit):
+        eval_cli.parse_args(["sweep-slope", "--angles", "nan,1", "--out", "o"])
+    assert "nan,1" in _err_line(capsys)
+    assert eval_cli._float_grid("0:1:0.5") == [0.0, 0.5, 1.0]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["bench", "--ticks", "0"], "--ticks"),
+    (["bench", "--ticks", "-5"], "--ticks"),
+    (["bench-env", "--agent-steps", "0"], "--agent-steps"),
+    (["sweep-push", "--directions", "0"], "--directions"),
+    (["render", "--scenario", "sim1", "--stride", "0"], "--stride"),
+    (["bench-env", "--approach", "approach9"], "approach9"),
+])
+def test_bad_counts_exit_2_with_one_line(tmp_path, capsys, argv, needle):
+    with pytest.raises(SystemExit) as e:
+        eval_cli.main([*argv, "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    assert needle in _err_line(capsys)
+    assert not (tmp_path / "o").exists()
+
+
+def test_plan_velocities_are_bounded():
+    from hrp4_mjx import plan as plan_lib
+    from hrp4_mjx.config import ControllerConfig
+
+    cfg, left, right = ControllerConfig(), (0.0, 0.1, 0.0), (0.0, -0.1, 0.0)
+    for rows, needle in (([(0.1, 0.0, 0.0), (50.0, 0.0, 0.0)], "50"), ([(0.8, 0.8, 0.0)], "1.13137"),
+                         ([(0.0, 0.0, -3.0)], "3 rad/s"), ([(0.1, 0.0, float("inf"))], "non-finite")):
+        with pytest.raises(ValueError, match="footstep") as err:
+            plan_lib.build_plan(rows, left, right, cfg)
+        assert needle in str(err.value)
+    edge = [(1.0, 0.0, 2.0), (0.0, -1.0, -2.0)]  # on the bounds: accepted
+    assert plan_lib.check_plan_rows(edge) == edge
+    for name in plan_lib.NAMED_PLANS:
+        plan_lib.check_plan_rows(name)
+
+
+def test_folders_are_created_only_after_every_check(tmp_path, capsys):
+    for argv, needle in ((["walk", "--plan", "[[50, 0, 0]]"], "50 m/s"),
+                         (["walk", "--push-body", "head"], "head"),
+                         (["bench", "--robot", "r2d2"], "r2d2"),
+                         (["sweep-slope", "--plan", "nowhere"], "nowhere"),
+                         (["sweep-push", "--push-body", "head"], "head")):
+        out = tmp_path / argv[0]
+        assert eval_cli.main([*argv, "--out", str(out)]) == 2, argv
+        assert needle in _err_line(capsys)
+        assert not out.exists(), argv
+
+
+def test_compat_drops_exactly_the_missing_warp_lines(tmp_path, capsys):
+    import importlib.machinery
+    import importlib.util
+
+    from hrp4_mjx import compat
+
+    text = ("a\nFailed to import warp: No module named 'warp'\n"
+            "Failed to import warp: CUDA driver too old\n"
+            "Failed to import mujoco_warp: No module named 'warp'\nb")
+    assert compat.drop_warp_missing_lines(text) == "a\nFailed to import warp: CUDA driver too old\nb"
+    # the loader that wraps mujoco.mjx.warp's import keeps every other line and raises what it raises
+    src = tmp_path / "noisy.py"
+    src.write_text("print('Failed to import warp:', ModuleNotFoundError(\"No module named 'warp'\"))\n"
+                   "print('kept')\nVALUE = 3\n")
+    spec = importlib.util.spec_from_file_location("noisy", src)
+    spec.loader = compat._QuietLoader(importlib.machinery.SourceFileLoader("noisy", str(src)))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.VALUE == 3 and capsys.readouterr().out == "kept\n"
+    src.write_text("print('before')\nraise RuntimeError('boom')\n")
+    spec = importlib.util.spec_from_file_location("noisy2", src)
+    spec.loader = compat._QuietLoader(importlib.machinery.SourceFileLoader("noisy2", str(src)))
+    with pytest.raises(RuntimeError, match="boom"):
+        spec.loader.exec_module(importlib.util.module_from_spec(spec))
+    assert capsys.readouterr().out == "before\n"
+
+
+def test_no_warp_notice_from_the_commands(tmp_path):
+    out = subprocess.run([sys.executable, "-c", "import hrp4_mjx.compat, mujoco.mjx; print('done')"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout == "done\n", out.stdout + out.stderr
+    out = _run("walk", "--num-envs", "0", "--out", str(tmp_path / "w"))  # imports mujoco.mjx
+    assert out.returncode == 2 and "num_envs" in out.stderr
+    assert "Failed to import" not in out.stdout + out.stderr
+
+
+def test_mjcf_is_package_data(tmp_path, monkeypatch):
+    import tomllib
+
+    from hrp4_mjx import robots
+
+    with open(os.path.join(REPO, "pyproject.toml"), "rb") as f:
+        st = tomllib.load(f)["tool"]["setuptools"]
+    assert "hrp4_mjx.mjcf" in st["packages"] and st["package-dir"]["hrp4_mjx.mjcf"] == "mjcf"
+    assert st["package-data"]["hrp4_mjx.mjcf"] == ["*.xml"]
+    assert sorted(os.listdir(os.path.join(REPO, "mjcf"))) == ["hrp4.xml", "scene.xml"]
+    # an installed wheel has hrp4_mjx/mjcf/; a checkout only the repository's mjcf/
+    assert robots.MJCF_DIR == os.path.join(REPO, "mjcf")
+    pkg = tmp_path / "site" / "hrp4_mjx"
+    (pkg / "mjcf").mkdir(parents=True)
+    (pkg / "mjcf" / "scene.xml").write_text("<mujoco/>")
+    monkeypatch.setattr(robots, "PACKAGE_DIR", str(pkg))
+    assert robots._mjcf_dir() == str(pkg / "mjcf")

@@ -1,7 +1,9 @@
 """python -m train --preset approach3 --out runs/a3 [--num-envs N] [--timesteps T] [--seed S]
-[--resume] [--set key=value ...] (EnvConfig keys, or PPO keys of TrainConfig).
+[--resume] [--set key=value ...] (EnvConfig keys, or PPO keys of TrainConfig; --list-keys
+lists them with their types and defaults).
 
-Thin: flags -> TrainConfig -> hrp4_mjx.training.train -> run folder.
+Thin: flags -> TrainConfig -> hrp4_mjx.training.train -> run folder. jax, brax and mujoco
+are imported only once the flags are checked (--help and flag errors are instant).
 """
 
 from __future__ import annotations
@@ -9,8 +11,19 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
+import difflib
 import json
+import os
+import re
 import sys
+
+# TrainConfig fields that have a flag of their own (--set refuses them, naming the flag)
+FLAG_KEYS = {"preset": "--preset", "num_envs": "--num-envs", "num_timesteps": "--timesteps",
+             "seed": "--seed", "env_overrides": "--set KEY=VALUE with EnvConfig keys"}
+
+
+class UsageError(ValueError):
+    """A bad flag value: one line on stderr, exit code 2."""
 
 
 def _parse_value(text: str):
@@ -20,50 +33,202 @@ def _parse_value(text: str):
         return text  # a bare string (e.g. a plan name)
 
 
-def main(argv=None) -> int:
-    from hrp4_mjx import training
-    from hrp4_mjx.env_config import EnvConfig
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Every optional flag's default in --help ("(default: off)" for a switch); a flag
+    whose default is None spells its default out in its help text."""
 
-    parser = argparse.ArgumentParser(prog="python -m train", description=__doc__)
-    parser.add_argument("--preset", default="approach3", choices=training.PRESETS)
-    parser.add_argument("--out", required=True, help="run folder")
-    parser.add_argument("--num-envs", type=int)
-    parser.add_argument("--timesteps", type=int, help="agent steps in total")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("%(default)" in text or "(default:" in text or action.required or not action.option_strings
+                or action.default is None or action.default is argparse.SUPPRESS):
+            return text
+        if action.nargs == 0 and action.default is False:
+            return text + " (default: off)"
+        return text + " (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage block
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+_NEGATIVE = re.compile(r"^-\.?\d")
+
+
+def join_negative_values(argv):
+    """["--flag", "-1:2:1"] -> ["--flag=-1:2:1"]: argparse reads a value that starts with
+    '-' and is not a plain number as a flag of its own."""
+    out, i = [], 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--":
+            return out + list(argv[i:])
+        if (tok.startswith("--") and "=" not in tok and i + 1 < len(argv)
+                and _NEGATIVE.match(argv[i + 1])):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(tok)
+            i += 1
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from hrp4_mjx.env_config import APPROACHES  # plain dataclasses: no jax
+
+    parser = _Parser(prog="python -m train", description=__doc__, formatter_class=_HelpFormatter)
+    parser.add_argument("--preset", default="approach3", choices=tuple(APPROACHES),
+                        help="the report's approach (action layout, observation, reward)")
+    parser.add_argument("--out", help="run folder (required, except with --list-keys)")
+    parser.add_argument("--num-envs", type=int,
+                        help="parallel training envs (default: 4096 on a GPU, 16 on a CPU)")
+    parser.add_argument("--timesteps", type=int,
+                        help="agent steps in total (default: 20M on a GPU, 30k on a CPU)")
+    parser.add_argument("--seed", type=int, default=0, help="PPO and environment seed")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from the newest checkpoint in --out")
     parser.add_argument("--distributed", action="store_true",
                         help="call jax.distributed.initialize() first (multi-host; JAX_* env vars)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override an EnvConfig or TrainConfig value")
-    args = parser.parse_args(argv)
+                        help="override an EnvConfig or TrainConfig value (repeatable; see --list-keys) "
+                             "(default: none)")
+    parser.add_argument("--list-keys", action="store_true",
+                        help="print every --set key with its type and default (under --preset), then exit")
+    return parser
 
-    if args.distributed:
+
+def _quiet_mjx_import() -> None:
+    """Imported before mujoco.mjx, hrp4_mjx.compat drops MJX's "Failed to import warp"
+    notice (warp is optional and absent)."""
+    from hrp4_mjx import compat  # noqa: F401
+
+
+def list_keys(preset: str) -> str:
+    """Every --set key: name, type and default (EnvConfig's under `preset`'s overrides)."""
+    _quiet_mjx_import()
+    from hrp4_mjx import training
+    from hrp4_mjx.env_config import EnvConfig, make_env_config
+
+    env_cfg = make_env_config(preset)
+    rows = [("TrainConfig", f.name, str(f.type), repr(f.default))
+            for f in dataclasses.fields(training.TrainConfig) if f.name not in FLAG_KEYS]
+    rows += [("EnvConfig", f.name, str(f.type), repr(getattr(env_cfg, f.name)))
+             for f in dataclasses.fields(EnvConfig)]
+    width = max(len(r[1]) for r in rows)
+    type_width = max(len(r[2]) for r in rows)
+    lines = [f"--set KEY=VALUE keys (defaults under --preset {preset}; None in TrainConfig = the "
+             "device's default, see hrp4_mjx/training.py)"]
+    for group in ("TrainConfig", "EnvConfig"):
+        lines.append(f"{group}:")
+        lines += [f"  {name:<{width}}  {typ:<{type_width}}  {default}"
+                  for g, name, typ, default in rows if g == group]
+    lines.append("set with flags, not --set: " + ", ".join(f"{k} ({v})" for k, v in FLAG_KEYS.items()
+                                                          if k != "env_overrides"))
+    return "\n".join(lines)
+
+
+def check_out(path: str) -> None:
+    """--out must be a folder or creatable as one (no regular file on its way)."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise UsageError(f"--out {path!r} is an existing file, not a folder")
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise UsageError(f"--out {path!r}: {parent!r} is a file, not a folder")
+
+
+def split_sets(items, train_fields, env_fields):
+    """--set KEY=VALUE items -> (TrainConfig kwargs, EnvConfig overrides)."""
+    train_kw, env_kw = {}, {}
+    for item in items:
+        if "=" not in item:
+            raise UsageError(f"--set {item!r}: expected KEY=VALUE")
+        key, value = item.split("=", 1)
+        key = key.strip()
+        if key in FLAG_KEYS:
+            raise UsageError(f"--set {key}: {key} is set with the flag {FLAG_KEYS[key]}, not --set")
+        if key in train_fields:
+            train_kw[key] = _parse_value(value)
+        elif key in env_fields:
+            env_kw[key] = _parse_value(value)
+        else:
+            close = difflib.get_close_matches(key, sorted(train_fields | env_fields), n=3)
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise UsageError(f"--set {key!r}: not a TrainConfig or EnvConfig key{hint}; "
+                             "python -m train --list-keys lists them")
+    return train_kw, env_kw
+
+
+def check_resume(cfg, out: str, resume: bool) -> None:
+    """What training.train() would refuse after creating --out and rewriting its
+    config.json, checked first; and no silent restart over an existing run."""
+    from hrp4_mjx import training
+
+    found = training.latest_checkpoint(out)
+    if not resume:
+        if found is not None:
+            raise UsageError(f"--out {out!r} already holds a run (checkpoint at step {found[1]}): pass "
+                             "--resume to continue it, or choose another --out")
+        return
+    if found is None:
+        raise UsageError(f"--resume: no checkpoint under {os.path.join(out, 'checkpoints')!r} "
+                         "(nothing to resume: drop --resume to start a new run)")
+    step = found[1]
+    config_path = os.path.join(out, "config.json")
+    try:
+        with open(config_path) as f:
+            saved = json.load(f)["train"]["preset"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"--resume: cannot read the run's preset from {config_path!r} "
+                         f"({type(e).__name__}: {e})") from None
+    if saved != cfg.preset:
+        raise UsageError(f"--resume: {out!r} was trained with --preset {saved}, not --preset {cfg.preset}")
+    total = cfg.resolved().num_timesteps
+    if step >= total:
+        raise UsageError(f"--resume: the newest checkpoint of {out!r} is at step {step} >= --timesteps "
+                         f"{total}: nothing left to train (pass a larger --timesteps)")
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
+    try:
+        if args.list_keys:
+            print(list_keys(args.preset))
+            return 0
+        if args.out is None:
+            raise UsageError("--out is required (the run folder)")
+        check_out(args.out)
+        for flag, value in (("--num-envs", args.num_envs), ("--timesteps", args.timesteps)):
+            if value is not None and value < 1:
+                raise UsageError(f"{flag} must be >= 1, got {value}")
+
+        _quiet_mjx_import()
         import jax
 
-        jax.distributed.initialize()
-    train_fields = {f.name for f in dataclasses.fields(training.TrainConfig)}
-    env_fields = {f.name for f in dataclasses.fields(EnvConfig)}
-    train_kw, env_kw = {}, {}
-    try:
-        for item in args.set:
-            if "=" not in item:
-                raise ValueError(f"--set {item!r}: expected KEY=VALUE")
-            key, value = item.split("=", 1)
-            if key in train_fields and key not in ("env_overrides", "preset"):
-                train_kw[key] = _parse_value(value)
-            elif key in env_fields:
-                env_kw[key] = _parse_value(value)
-            else:
-                raise ValueError(f"--set {key!r}: not a TrainConfig or EnvConfig key")
+        if args.distributed:  # before anything touches a device
+            jax.distributed.initialize()
+        from hrp4_mjx import training
+        from hrp4_mjx.env_config import EnvConfig
+
+        train_fields = {f.name for f in dataclasses.fields(training.TrainConfig)}
+        env_fields = {f.name for f in dataclasses.fields(EnvConfig)}
+        train_kw, env_kw = split_sets(args.set, train_fields, env_fields)
         cfg = training.TrainConfig(preset=args.preset, num_envs=args.num_envs, num_timesteps=args.timesteps,
                                    seed=args.seed, env_overrides=tuple(sorted(env_kw.items())), **train_kw)
-        import jax
-
         cfg.check_batch(jax.local_device_count())
+        check_resume(cfg, args.out, args.resume)
     except (ValueError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    _, _, summary = training.train(cfg, args.out, resume=args.resume)
+    try:
+        _, _, summary = training.train(cfg, args.out, resume=args.resume)
+    except ValueError as e:
+        if not str(e).startswith("--resume"):
+            raise  # not a flag problem: keep the traceback
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(json.dumps(summary, indent=2))
     return 0
 
