@@ -160,82 +160,6 @@ def init_walker(ctrl: Controller, plan: plan_lib.Plan, gravity=None) -> WalkerSt
     return WalkerState(data=data, controller=controller)
 
 
-def _yaw_rotation(yaw: jax.Array) -> jax.Array:
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    zero, one = jnp.zeros_like(yaw), jnp.ones_like(yaw)
-    return jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]),
-                      jnp.stack([zero, zero, one])])
-
-
-def rotation_error(r_des: jax.Array, r_cur: jax.Array) -> jax.Array:
-    """World-frame rotation vector of R_des R_cur^T (3,), NaN-safe at zero angle."""
-    r = jnp.dot(r_des, r_cur.T, precision=HIGHEST)
-    axis = jnp.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    sin2 = jnp.linalg.norm(axis)  # 2 sin(angle)
-    cos = 0.5 * (jnp.trace(r) - 1.0)
-    angle = jnp.arctan2(0.5 * sin2, cos)
-    # angle / sin(angle) -> 1 as angle -> 0; guard the division (and its gradient)
-    safe = sin2 > 1e-6
-    scale = jnp.where(safe, angle / jnp.where(safe, 0.5 * sin2, 1.0), 1.0)
-    return 0.5 * scale * axis
-
-
-def _task_rows(ctrl: Controller, meas: kinematics.Measurement, kal_mean: jax.Array,
-               mpc_out: ismpc.IsmpcOutput, feet: swing.FootTargets, qpos: jax.Array,
-               qvel: jax.Array):
-    """Stacked task Jacobians (T, nv), desired accelerations (T,), weights (T,).
-
-    Each row follows J qdd = a_ff + Kv e_v + Kp e_p - Jdot v (reference ID).
-    """
-    cfg, robot = ctrl.cfg, ctrl.robot
-    jacs, accs, weights = [], [], []
-
-    def add(jac, acc, weight):
-        jacs.append(jac)
-        accs.append(acc)
-        weights.append(jnp.full(acc.shape, weight, jnp.float32))
-
-    # feet: 6 rows each, [linear; angular], desired orientation = yaw only
-    for i in range(2):
-        r_des = _yaw_rotation(feet.yaw[i])
-        e_p = jnp.concatenate([feet.pos[i] - meas.sole_pos[i], rotation_error(r_des, meas.sole_rot[i])])
-        v_des = jnp.concatenate([feet.lin_vel[i], jnp.array([0.0, 0.0, 1.0]) * feet.yaw_rate[i]])
-        a_des = jnp.concatenate([feet.lin_acc[i], jnp.array([0.0, 0.0, 1.0]) * feet.yaw_acc[i]])
-        acc = (a_des + cfg.kd_feet * (v_des - meas.sole_vel[i]) + cfg.kp_feet * e_p
-               - meas.sole_bias_acc[i])
-        add(meas.sole_jac[i], acc, cfg.w_feet)
-
-    # CoM: the reference's ID compares against the *filtered* CoM state
-    com_pos, com_vel = kal_mean[:, 0], kal_mean[:, 1]
-    acc = (mpc_out.com_acc + cfg.kd_com * (mpc_out.com_vel - com_vel)
-           + cfg.kp_com * (mpc_out.com_pos - com_pos) - meas.com_bias_acc)
-    add(meas.com_jac, acc, cfg.w_com)
-
-    # torso and base: yaw = mean of the feet (roll = pitch = 0)
-    yaw = 0.5 * (feet.yaw[0] + feet.yaw[1])
-    yaw_rate = 0.5 * (feet.yaw_rate[0] + feet.yaw_rate[1])
-    yaw_acc = 0.5 * (feet.yaw_acc[0] + feet.yaw_acc[1])
-    ez = jnp.array([0.0, 0.0, 1.0])
-    for rot, angvel, jac, bias, kp, kd, w in (
-            (meas.torso_rot, meas.torso_angvel, meas.torso_jac, meas.torso_bias_acc,
-             cfg.kp_torso, cfg.kd_torso, cfg.w_torso),
-            (meas.base_rot, meas.base_angvel, meas.base_jac, meas.base_bias_acc,
-             cfg.kp_base, cfg.kd_base, cfg.w_base)):
-        acc = (ez * yaw_acc + kd * (ez * yaw_rate - angvel)
-               + kp * rotation_error(_yaw_rotation(yaw), rot) - bias)
-        add(jac, acc, w)
-
-    # posture: redundant joints back to the initial posture
-    dofs = robot.posture_dofs
-    qpos_adr = robot.mj_model.jnt_qposadr[robot.mj_model.dof_jntid[dofs]]
-    q_init = jnp.asarray(robot.init_qpos[qpos_adr], jnp.float32)
-    sel = jnp.asarray(np.eye(robot.nv, dtype=np.float32)[dofs])
-    acc = cfg.kp_posture * (q_init - qpos[qpos_adr]) - cfg.kd_posture * qvel[dofs]
-    add(sel, acc, cfg.w_posture)
-
-    return jnp.concatenate(jacs), jnp.concatenate(accs), jnp.concatenate(weights)
-
-
 @struct.dataclass
 class TickTrace:
     """Everything a tick decided before the ID solve: the solvers' exact inputs, so tests
@@ -277,17 +201,8 @@ def _prepare(ctrl: Controller, state: WalkerState) -> TickTrace:
     mpc_out, mpc_warm = ismpc.solve_ismpc(ctrl.mpc, kalman.mean, centres, cs.mpc_warm)
 
     feet = swing.foot_targets(cs.plan, cs.tick, ctrl.init_sole_pos, ctrl.init_sole_yaw, cfg)
-    task_jac, task_acc, task_weight = _task_rows(ctrl, meas, kalman.mean, mpc_out, feet,
-                                                 data.qpos, data.qvel)
-    left_active = jnp.where(timing.single_support, timing.support_left, True)
-    right_active = jnp.where(timing.single_support, ~timing.support_left, True)
-    contact_active = jnp.stack([left_active, right_active]).astype(jnp.float32)
-    contact_jac = jnp.einsum("fij,fjn->fin", _sole_frame(meas.sole_rot), meas.sole_jac,
-                             precision=HIGHEST)
-    problem = wbc.IdProblem(
-        mass_matrix=meas.mass_matrix, bias=gravity_aware_bias(ctrl, meas, cs.gravity),
-        task_jac=task_jac, task_acc=task_acc, task_weight=task_weight, contact_jac=contact_jac,
-        contact_active=contact_active)
+    problem = wbc.make_problem(robot, cfg, meas, gravity_aware_bias(ctrl, meas, cs.gravity),
+                               kalman.mean, mpc_out, feet, timing, data.qpos, data.qvel)
     return TickTrace(data=data, meas=meas, mpc_x0=kalman.mean, mpc_centres=centres,
                      mpc_warm_in=cs.mpc_warm, zmp=zmp, kalman=kalman, timing=timing,
                      mpc_out=mpc_out, mpc_warm=mpc_warm, problem=problem)
@@ -347,13 +262,6 @@ def control_tick_traced(ctrl: Controller, state: WalkerState):
     controller = cs.replace(tick=cs.tick + 1, kalman=pre.kalman, mpc_warm=pre.mpc_warm,
                             zmp_measured=pre.zmp, zmp_vel_command=mpc_out.zmp_vel)
     return WalkerState(data=data, controller=controller), info, pre
-
-
-def _sole_frame(sole_rot: jax.Array) -> jax.Array:
-    """(2, 6, 6) block-diag(R^T, R^T): world [lin; ang] rows -> sole-frame rows."""
-    rt = jnp.swapaxes(sole_rot, -1, -2)
-    zero = jnp.zeros_like(rt)
-    return jnp.concatenate([jnp.concatenate([rt, zero], -1), jnp.concatenate([zero, rt], -1)], -2)
 
 
 def rollout(ctrl: Controller, state: WalkerState, num_ticks: int):

@@ -35,6 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from hrp4_mjx.linalg import mm as _mm
+
 HIGHEST = jax.lax.Precision.HIGHEST
 
 
@@ -194,10 +196,6 @@ def init_state(qp: AdmmQP, batch_shape: tuple = ()) -> AdmmState:
     n, m = qp.a.shape[1], qp.a.shape[0]
     zeros = lambda k: jnp.zeros(batch_shape + (k,), jnp.float32)
     return AdmmState(x=zeros(n), z=zeros(m), y=zeros(m))
-
-
-def _mm(x, mat):
-    return jnp.matmul(x, mat, precision=HIGHEST)
 
 
 def solve(qp: AdmmQP, q, lower, upper, warm: AdmmState, iters: int) -> tuple[AdmmState, AdmmInfo]:

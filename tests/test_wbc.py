@@ -147,7 +147,7 @@ def test_float32_torques_match_oracle(name, model, problem_sets, oracle_solution
 def test_linalg_kernels(kind, model, problem_sets, oracle_solutions):
     """Both dense-kernel implementations (cfg.id_linalg) meet the oracle. Unbatched calls:
     jax 0.10's CPU LAPACK kernels fan a batch out over XLA's thread pool and can deadlock
-    it (see wbc._Linalg); with batch 1 they cannot."""
+    it (see linalg.DenseKernels); with batch 1 they cannot."""
     cfg = dataclasses.replace(CFG, id_linalg=kind)
     fn = jax.jit(lambda p: solve_id(p, cfg))
     limit = model.actuator_ctrlrange[:, 1]
