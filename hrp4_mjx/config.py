@@ -9,6 +9,17 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from hrp4_mjx.validation import (
+    boolean,
+    int_at_least,
+    non_negative,
+    one_of,
+    open_interval,
+    optional,
+    positive,
+    validate,
+)
+
 # Step timings (ticks of dt_s) as ControllerConfig overrides. "reference": the reference
 # CPU controller's (the ControllerConfig defaults, which `eval walk` compares against);
 # "report": the report's experiments (its section 4 and its code), the RL environment's
@@ -110,34 +121,18 @@ class ControllerConfig:
         return self.initial_ds_ticks
 
     def __post_init__(self):
-        positive = dict(g=self.g, h=self.h, foot_size=self.foot_size, dt_s=self.dt_s,
-                        mu=self.mu, mpc_admm_rho=self.mpc_admm_rho,
-                        mpc_admm_sigma=self.mpc_admm_sigma, mpc_primal_tol=self.mpc_primal_tol,
-                        mpc_dual_tol=self.mpc_dual_tol,
-                        wrench_reg=self.wrench_reg, id_tol=self.id_tol,
-                        id_ipm_tol=self.id_ipm_tol)
-        for name, value in positive.items():
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"ControllerConfig.{name} must be a finite number > 0, got {value!r}")
-        for name in ("ss_ticks", "ds_ticks", "horizon", "plan_capacity", "mpc_admm_iters",
-                     "id_ipm_iters", "id_polish_iters"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise ValueError(f"ControllerConfig.{name} must be an int >= 1, got {value!r}")
-        if self.initial_ds_ticks is not None and not (
-                isinstance(self.initial_ds_ticks, int) and self.initial_ds_ticks >= 1):
-            raise ValueError("ControllerConfig.initial_ds_ticks must be None or an int >= 1, "
-                             f"got {self.initial_ds_ticks!r}")
-        w = self.mpc_box_soft_weight
-        if w is not None and not (isinstance(w, (int, float)) and not isinstance(w, bool)
-                                  and math.isfinite(w) and w > 0):
-            raise ValueError(f"ControllerConfig.mpc_box_soft_weight must be None (hard box) or a "
-                             f"finite number > 0, got {w!r}")
-        if not 0.0 < self.mpc_admm_alpha < 2.0:
-            raise ValueError(
-                f"ControllerConfig.mpc_admm_alpha must be in (0, 2), got {self.mpc_admm_alpha!r}")
-        if self.id_linalg not in ("auto", "jnp", "library"):
-            raise ValueError("ControllerConfig.id_linalg must be auto, jnp or library, "
-                             f"got {self.id_linalg!r}")
-        if self.step_height < 0:
-            raise ValueError(f"ControllerConfig.step_height must be >= 0, got {self.step_height!r}")
+        validate(self, _CONTROLLER_RULES)
+
+
+_CONTROLLER_RULES = {
+    **{name: positive for name in ("g", "h", "foot_size", "dt_s", "mu", "mpc_admm_rho", "mpc_admm_sigma",
+                                   "mpc_primal_tol", "mpc_dual_tol", "wrench_reg", "id_tol", "id_ipm_tol")},
+    **{name: int_at_least(1) for name in ("ss_ticks", "ds_ticks", "horizon", "plan_capacity",
+                                          "mpc_admm_iters", "id_ipm_iters", "id_polish_iters")},
+    "initial_ds_ticks": optional(int_at_least(1), "2 (ss + ds)"),
+    "mpc_box_soft_weight": optional(positive, "a hard box"),
+    "mpc_admm_alpha": open_interval(0.0, 2.0),
+    "id_linalg": one_of(("auto", "jnp", "library")),
+    "step_height": non_negative,
+    "first_swing_left": boolean,
+}

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from hrp4_mjx.validation import int_at_least, one_of, optional, positive, validate
+
 STRATEGIES = ("smooth", "window", "iid")  # the first is the default (measured: oracle.py)
 SIGMAS = (0.25, 0.5, 1.0)  # perturbation scales (normalised action units), one per candidate
 
@@ -25,12 +27,11 @@ class SearchConfig:
     max_s: float | None = None
 
     def __post_init__(self):
-        for name in ("candidates", "rounds", "window", "knot_every", "batch"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
-        v = self.max_s
-        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0):
-            raise ValueError(f"max_s must be None or a number of seconds > 0, got {self.max_s!r}")
-        if self.strategy not in STRATEGIES:
-            raise ValueError(f"unknown search strategy {self.strategy!r}; choose one of {list(STRATEGIES)}")
+        validate(self, _SEARCH_RULES)
+
+
+_SEARCH_RULES = {
+    **{name: int_at_least(1) for name in ("candidates", "rounds", "window", "knot_every", "batch")},
+    "max_s": optional(positive, "no budget"),
+    "strategy": one_of(STRATEGIES),
+}
