@@ -168,9 +168,9 @@ def _run(*args):
 
 @pytest.mark.parametrize("args, needle", [
     (("oracle", "--scenario", "sim9"), "sim9"),
-    (("oracle", "--scenario", "sim1", "--candidates", "0"), "candidates must be an int >= 1, got 0"),
-    (("oracle", "--scenario", "sim1", "--rounds", "-1"), "rounds must be an int >= 1, got -1"),
-    (("oracle", "--scenario", "sim1", "--batch", "0"), "batch must be an int >= 1, got 0"),
+    (("oracle", "--scenario", "sim1", "--candidates", "0"), "SearchConfig.candidates = 0: must be an int >= 1"),
+    (("oracle", "--scenario", "sim1", "--rounds", "-1"), "SearchConfig.rounds = -1: must be an int >= 1"),
+    (("oracle", "--scenario", "sim1", "--batch", "0"), "SearchConfig.batch = 0: must be an int >= 1"),
     (("oracle", "--scenario", "sim1", "--strategy", "greedy"), "greedy"),
     (("oracle", "--scenario", "sim1", "--approach", "approach9"), "approach9"),
     (("oracle", "--scenario", "sim1", "--episodes", "0"), "episodes"),
