@@ -1,9 +1,23 @@
-"""The report's MDP as a batched, jittable brax-style environment on the nominal controller.
+"""The report's MDP as a batched, jittable brax environment on the nominal controller.
 
-One agent step: the action displaces the footstep plan (displacement.py), then K control
-ticks run in a lax.scan (controller.py) under the episode's disturbances (pushes,
-slope); the observation is eq. (5)'s 27-vector, the reward eq. (6)-(13) (+ eq. 18 for
-approach 4), every term logged in `metrics['reward/<name>']`.
+One agent step is a pipeline of small pure stages over a typed state (`EnvState`,
+env_state.py), each a function of the static `EnvSpec` (config, controller, plan pool):
+
+  decode_action     the action -> displacement, xi, gate (displacement.py)
+  apply_action      the displaced plan and the known gravity into the walker
+  force_push        an evaluation's `ForcedDisturbance` (explicit argument, optional)
+  sample_push       a random push (curriculum-scaled) if none is in progress
+  run_ticks         K control ticks in a lax.scan (controller.py) under the slope and the
+                    push, with the energy residual observer (residual.py)
+  episode_outcome   terminations (terminations.py), plan completion, truncation
+  reward_inputs     -> rewards.compute_rewards (eq. 6-13, + eq. 18 for approach 4)
+  observe           eq. (5)'s named blocks (observation.py), frame-stacked
+  step_metrics      `metrics['reward/<name>']`, `termination/<reason>`, ...
+  update_curriculum (curriculum.py)
+
+`advance_state` composes them (EnvState -> EnvState + `Transition`), brax-free.
+`FootstepEnv` is the thin brax adapter: `State.pipeline_state` is the EnvState,
+`State.info` holds only brax's conventions (`truncation`, `steps`) and what wrappers add.
 
 Episodes end by termination, decided by the physics as in the report's code (ID
 infeasible, feet collision, fall, non-finite state; IS-MPC not converged only with
@@ -24,55 +38,43 @@ nothing non-finite leaves `step` (batch statistics and PPO updates stay clean).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import os
+import warnings
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers.training import VmapWrapper
+from flax import struct
 
 from hrp4_mjx import controller as ctl
-from hrp4_mjx import curriculum, displacement, disturbances, kinematics, residual, rewards, walk
+from hrp4_mjx import (
+    curriculum,
+    displacement,
+    disturbances,
+    geometry,
+    kinematics,
+    observation,
+    residual,
+    rewards,
+    terminations,
+)
 from hrp4_mjx import plan as plan_lib
 from hrp4_mjx.config import STEP_TIMINGS
 from hrp4_mjx.env_config import EnvConfig
+from hrp4_mjx.env_state import PUSH_BODY_NAMES, Disturbance, EnvState, ForcedDisturbance, quiet_disturbance
+from hrp4_mjx.observation import OBS_LAYOUT, OBS_SIZE, ObsLayout, observation_layout
 from hrp4_mjx.robot import load_robot
+from hrp4_mjx.terminations import REASONS, TERMINATIONS, terminal_reasons
 
-OBS_SIZE = 27
-REASONS = ("mpc_inaccurate", "mpc_max_iters", "id_infeasible", "feet_collision", "fall", "nonfinite")
-
-
-def _yaw_rot2(yaw):
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    return jnp.array([[c, -s], [s, c]])
-
-
-def _in_frame(pose, vec3):
-    """World vector (3,) in the frame of a footstep pose [x, y, yaw] (rotation only)."""
-    xy = _yaw_rot2(pose[2]).T @ vec3[:2]
-    return jnp.concatenate([xy, vec3[2:]])
-
-
-def _rel_pose(ref, pose):
-    """pose [x, y, yaw] relative to ref [x, y, yaw], in ref's frame."""
-    xy = _yaw_rot2(ref[2]).T @ (pose[:2] - ref[:2])
-    dyaw = jnp.arctan2(jnp.sin(pose[2] - ref[2]), jnp.cos(pose[2] - ref[2]))
-    return jnp.concatenate([xy, dyaw[None]])
-
-
-def terminal_reasons(cfg: EnvConfig, reasons: dict) -> dict:
-    """The reasons that end the episode this step, from every failure detected ({name: ()
-    bool}, keys = REASONS). A non-finite state hides the others (they are read from it);
-    with cfg.terminate_on_mpc_failure off the IS-MPC failures do not end it (the walk
-    goes on with the ADMM's best iterate until the physics ends it)."""
-    nonfinite = reasons["nonfinite"]
-    out = {k: v & ~nonfinite if k != "nonfinite" else v for k, v in reasons.items()}
-    if not cfg.terminate_on_mpc_failure:
-        out["mpc_inaccurate"] = out["mpc_max_iters"] = jnp.zeros_like(out["mpc_inaccurate"])
-    return out
+# per-step metrics besides reward/<term> and termination/<reason> (brax sums each over an
+# episode: the level at the episode's end, success 0/1, pushes received, ...)
+STEP_METRICS = ("level", "plan_completed", "pushes", "displacement_norm", "com_vel_error", "intervened",
+                "residual_flagged", "mpc/failed_ticks", "mpc/max_primal_residual")
+METRIC_NAMES = (tuple(f"reward/{k}" for k in rewards.REWARD_NAMES)
+                + tuple(f"termination/{t.name}" for t in TERMINATIONS) + STEP_METRICS)
 
 
 def make_env_controller(cfg: EnvConfig, robot=None) -> ctl.Controller:
@@ -82,67 +84,510 @@ def make_env_controller(cfg: EnvConfig, robot=None) -> ctl.Controller:
     return ctl.make_controller(robot, ctl.default_controller_config(robot, timing=cfg.step_timing))
 
 
-class HRP4Env(Env):
-    """brax Env: obs (27,) [+6 for approach 4] x frame_stack; action (3,) [+xi] [+gate]."""
+# ---- the static part ---------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class EnvSpec:
+    """Everything the stages read that never changes (constants under jit).
+
+    cfg: the EnvConfig (its collision box filled in from the robot's sole).
+    ctrl: the controller (robot, ControllerConfig, IS-MPC matrices).
+    layout: the observation's named blocks.
+    pool: plan names; pool_vrefs (P, S, 3) their reference velocities padded to the plan
+      capacity; pool_lengths (P,) their footstep counts.
+    residual_params: the energy observer's.
+    init_walker: the walker of an episode's first tick (its plan replaced per episode).
+    push_bodies: (4,) body ids in PUSH_BODY_NAMES order (torso, base, left, right foot).
+    l_des: (P, T, 3) nominal angular momentum (approach 4), or None.
+    """
+
+    cfg: EnvConfig
+    ctrl: ctl.Controller
+    layout: ObsLayout
+    pool: tuple
+    pool_vrefs: jax.Array
+    pool_lengths: jax.Array
+    residual_params: residual.ResidualParams
+    init_walker: ctl.WalkerState
+    push_bodies: np.ndarray
+    l_des: jax.Array | None
+
+
+def make_env_spec(cfg: EnvConfig | None = None, controller: ctl.Controller | None = None,
+                  desired_angular_momentum: np.ndarray | None = None) -> EnvSpec:
+    """The EnvSpec of a config: checks that the controller walks the config's robot with
+    its step timing, computes L_des (cached on disk) where approach 4 needs it."""
+    cfg = cfg or EnvConfig()
+    timing = STEP_TIMINGS[cfg.step_timing]
+    ctrl = controller or make_env_controller(cfg)
+    if ctrl.robot.name != cfg.robot:
+        raise ValueError(f"EnvConfig.robot = {cfg.robot!r} but the controller walks {ctrl.robot.name!r}")
+    mismatch = {k: getattr(ctrl.cfg, k) for k, v in timing.items() if getattr(ctrl.cfg, k) != v}
+    if mismatch:
+        raise ValueError(f"EnvConfig.step_timing = {cfg.step_timing!r} is {timing} but the "
+                         f"controller's config has {mismatch}")
+    robot, ccfg = ctrl.robot, ctrl.cfg
+    # the anti-collision box from the robot's sole where not given
+    sole_length, sole_width = robot.sole_size
+    cfg = dataclasses.replace(cfg, collision_box_x=cfg.collision_box_x or sole_length,
+                              collision_box_y=cfg.collision_box_y or round(sole_width + 0.04, 6))
+    # evaluation: one plan (which may be a validation plan); training: the pool
+    pool = (cfg.eval_plan,) if cfg.eval_plan else curriculum.plan_pool(cfg)
+    vrefs, lengths = [], []
+    for name in pool:
+        rows = np.asarray(plan_lib.NAMED_PLANS[name], np.float32)
+        pad = np.repeat(rows[-1:], ccfg.plan_capacity - len(rows), axis=0)
+        vrefs.append(np.concatenate([rows, pad]))
+        lengths.append(len(rows))
+    l_des = None
+    if cfg.angular_momentum_obs or cfg.use_ang_mom_reward:
+        if desired_angular_momentum is None:
+            desired_angular_momentum = nominal_angular_momentum(ctrl, pool)
+        l_des = jnp.asarray(desired_angular_momentum, jnp.float32)
+    return EnvSpec(
+        cfg=cfg, ctrl=ctrl, layout=observation_layout(cfg), pool=pool,
+        pool_vrefs=jnp.asarray(np.stack(vrefs)), pool_lengths=jnp.asarray(lengths, jnp.int32),
+        residual_params=residual.make_residual_params(ccfg, gain=cfg.residual_gain,
+                                                      threshold=cfg.residual_threshold,
+                                                      window=cfg.residual_window),
+        init_walker=ctl.init_walker(ctrl, ctl.build_plan(ctrl, cfg.default_plan)),
+        push_bodies=np.array([robot.torso_body, robot.base_body,
+                              int(robot.mj_model.site_bodyid[robot.left_sole_site]),
+                              int(robot.mj_model.site_bodyid[robot.right_sole_site])]),
+        l_des=l_des)
+
+
+def _l_des_at(spec: EnvSpec, plan_index, tick):
+    t = jnp.minimum(tick, spec.l_des.shape[1] - 1)
+    return spec.l_des[plan_index, t]
+
+
+# ---- episode start -----------------------------------------------------------------------
+
+def initial_measurement(spec: EnvSpec) -> observation.Measurement:
+    """What the first observation of an episode sees: the robot standing in its initial
+    posture (nothing measured yet)."""
+    r = spec.ctrl.robot
+    com = jnp.asarray(r.init_com, jnp.float32)
+    zmp = jnp.array([com[0], com[1], 0.0])
+    return observation.Measurement(com_pos=com, com_vel=jnp.zeros(3),
+                                   sole_pos=jnp.asarray(spec.ctrl.init_sole_pos), zmp=zmp, zmp_ref=zmp,
+                                   base_angvel=jnp.zeros(3), ang_mom=jnp.zeros(3))
+
+
+def sample_episode(spec: EnvSpec, key, level, slope=None):
+    """(walker, plan, plan index, slope (2,)) of a new episode at curriculum `level`: its
+    plan from the pool, its slope sampled from the level's range (cfg.fixed_slope_* or
+    `slope`, an evaluation's, replace it; the draws are made all the same)."""
+    cfg, ccfg, robot = spec.cfg, spec.ctrl.cfg, spec.ctrl.robot
+    k_plan, k_tx, k_ty = jax.random.split(key, 3)
+    if cfg.eval_plan:
+        plan_index = jnp.zeros((), jnp.int32)
+    else:
+        plan_index = curriculum.sample_plan_index(k_plan, level, cfg)
+    plan = plan_lib.make_plan(spec.pool_vrefs[plan_index], spec.pool_lengths[plan_index],
+                              robot.init_left_sole, robot.init_right_sole, ccfg)
+    lo, hi = curriculum.slope_range(level, cfg)
+    mag = jax.random.uniform(k_tx, (2,), minval=lo, maxval=hi)
+    sign = jnp.where(jax.random.bernoulli(k_ty, 0.5, (2,)), 1.0, -1.0)
+    sampled = mag * sign
+    if cfg.fixed_slope_x is not None:
+        sampled = jnp.array([cfg.fixed_slope_x, cfg.fixed_slope_y], jnp.float32)
+    if slope is not None:
+        sampled = jnp.asarray(slope, jnp.float32)
+    walker = spec.init_walker.replace(controller=spec.init_walker.controller.replace(plan=plan))
+    return walker, plan, plan_index, sampled
+
+
+def start_episode(spec: EnvSpec, rng, key, cur: curriculum.CurriculumState, slope=None) -> EnvState:
+    """The EnvState of a fresh episode drawn with `key` at cur's level (start_level without
+    curriculum); `rng` becomes the episode's key; cur is carried over."""
+    cfg = spec.cfg
+    level = cur.level if cfg.curriculum else jnp.asarray(cfg.start_level, jnp.int32)
+    walker, plan, plan_index, slope = sample_episode(spec, key, level, slope)
+    l_des = _l_des_at(spec, plan_index, walker.controller.tick) if spec.l_des is not None else None
+    frame = observation.observe(spec.layout, walker.controller.plan, plan, walker.controller.tick,
+                                initial_measurement(spec), spec.pool_vrefs[plan_index], l_des)
+    return EnvState(
+        walker=walker, nominal_plan=plan, plan_index=plan_index, disturbance=quiet_disturbance(slope),
+        curriculum=cur,
+        # energy-based residual observer (unprimed: its first tick only records E, P)
+        residual=residual.init_residual(spec.residual_params), residual_flag=jnp.zeros((), bool),
+        obs_history=observation.first_stack(spec.layout, frame), rng=rng,
+        agent_steps=jnp.zeros((), jnp.int32), last_step_index=jnp.zeros((), jnp.int32))
+
+
+def initial_state(spec: EnvSpec, rng, slope=None) -> EnvState:
+    """The first EnvState of training (curriculum at start_level)."""
+    key, sub = jax.random.split(rng)
+    return start_episode(spec, key, sub, curriculum.init_curriculum(spec.cfg), slope)
+
+
+# ---- the stages of an agent step ----------------------------------------------------------
+
+@struct.dataclass
+class Action:
+    """A decoded agent action (one env).
+
+    delta: (3,) displacement [dx m, dy m, dyaw rad] in the support frame (action x bound).
+    xi: () the geometric scaling over later footsteps (learned or the config's).
+    gate: () float 0/1, whether the displacement is applied.
+    applied: (3,) clip(delta) x gate: the reward's a (eq. 8-9), before the remaining-swing
+      scaling (eq. 8 penalises it more as the swing ends; the scaled one would vanish there).
+    """
+
+    delta: jax.Array
+    xi: jax.Array
+    gate: jax.Array
+    applied: jax.Array
+
+
+def decode_action(cfg: EnvConfig, action, residual_flag) -> Action:
+    """Action (3,) [+xi] [+gate] in [-1, 1] -> Action; with cfg.residual_gate (evaluation)
+    the displacement acts only while the observer flags a disturbance."""
+    delta = action[:3] * cfg.action_bound
+    xi = displacement.map_xi(action[3], cfg) if cfg.learn_xi else jnp.asarray(cfg.xi, jnp.float32)
+    gate = (action[-1] > 0.0).astype(jnp.float32) if cfg.gate else jnp.ones(())
+    if cfg.residual_gate:
+        gate = gate * residual_flag.astype(jnp.float32)
+    applied = jnp.clip(delta, -cfg.action_bound, cfg.action_bound) * gate
+    return Action(delta=delta, xi=xi, gate=gate, applied=applied)
+
+
+def apply_action(spec: EnvSpec, walker: ctl.WalkerState, nominal_plan, act: Action, slope):
+    """(walker, timing, DisplacementInfo): the walker with its plan displaced by the action
+    and the gravity the controller knows (the slope's, not the pushes'); timing is the
+    step timing at the current tick (displacement never changes it)."""
+    cs = walker.controller
+    timing = plan_lib.step_timing(cs.plan, cs.tick)
+    new_plan, disp_info = displacement.displace_plan(cs.plan, nominal_plan, timing, act.delta, act.xi,
+                                                     act.gate, spec.cfg)
+    known = ctl.known_gravity(spec.ctrl, slope[0], slope[1], spec.cfg.id_knows_slope)
+    return walker.replace(controller=cs.replace(plan=new_plan, gravity=known)), timing, disp_info
+
+
+def force_push(cfg: EnvConfig, dist: Disturbance, forced: ForcedDisturbance | None) -> Disturbance:
+    """The disturbance with an evaluation's forced push started where `forced.push`."""
+    if forced is None:
+        return dist
+    on = forced.push
+    return dist.replace(push_ticks_left=jnp.where(on, cfg.push_ticks, dist.push_ticks_left),
+                        push_body=jnp.where(on, forced.push_body, dist.push_body),
+                        push_force=jnp.where(on, forced.push_force, dist.push_force),
+                        push_offset=jnp.where(on, forced.push_offset, dist.push_offset))
+
+
+def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTiming, level) -> Disturbance:
+    """Start a push with push_probability if none is active (body: torso, base, or the
+    swing foot, the latter only in single support); force horizontal, random direction,
+    magnitude from the level's range; a finished push's force is cleared."""
+    cfg, bodies = spec.cfg, spec.push_bodies
+    k_p, k_body, k_mag, k_dir, k_off, k_offdir = jax.random.split(key, 6)
+    lo, hi = curriculum.push_force_range(level, cfg)
+    start = (jax.random.uniform(k_p) < cfg.push_probability) & (dist.push_ticks_left <= 0)
+    start = start & (hi > 0)
+    choices = jnp.where(timing.single_support, 3, 2)  # swing foot only in single support
+    pick = jnp.minimum(jnp.floor(jax.random.uniform(k_body) * choices).astype(jnp.int32), choices - 1)
+    swing_body = jnp.where(timing.support_left, bodies[3], bodies[2])
+    body = jnp.where(pick == 2, swing_body, jnp.asarray(bodies)[pick])
+    mag = jax.random.uniform(k_mag, minval=lo, maxval=hi)
+    ang = jax.random.uniform(k_dir, minval=-jnp.pi, maxval=jnp.pi)
+    force = mag * jnp.array([jnp.cos(ang), jnp.sin(ang), 0.0])
+    off_dir = jax.random.normal(k_offdir, (3,))
+    off_dir = off_dir / jnp.maximum(jnp.linalg.norm(off_dir), 1e-6)
+    offset = off_dir * jax.random.uniform(k_off, minval=cfg.push_offset_min, maxval=cfg.push_offset_max)
+    ticks_left = jnp.where(start, cfg.push_ticks, dist.push_ticks_left)
+    still = ticks_left > 0
+    return dist.replace(push_ticks_left=ticks_left, push_body=jnp.where(start, body, dist.push_body),
+                        push_force=jnp.where(start, force, jnp.where(still, dist.push_force, 0.0)),
+                        push_offset=jnp.where(start, offset, dist.push_offset))
+
+
+@struct.dataclass
+class Ticks:
+    """The K control ticks of one agent step (leading axis K).
+
+    info: stacked controller.TickInfo; residual_r, residual_flag: the observer's r and
+    flag; push_active: bool, the push acted on that tick; qpos: (K, nq) for videos;
+    push_point: (3,) where the step's push acts (world, at the step's start).
+    """
+
+    info: ctl.TickInfo
+    residual_r: jax.Array
+    residual_flag: jax.Array
+    push_active: jax.Array
+    qpos: jax.Array
+    push_point: jax.Array
+
+
+def run_ticks(spec: EnvSpec, walker: ctl.WalkerState, dist: Disturbance, res: residual.ResidualState):
+    """(walker, disturbance, residual state, Ticks) after cfg.ticks_per_step control ticks
+    under the slope's wrench and the push (xfrc_applied), the observer run on every tick."""
+    cfg, ccfg, robot = spec.cfg, spec.ctrl.cfg, spec.ctrl.robot
+    slope_w = disturbances.slope_wrench(robot, ccfg.g, dist.slope[0], dist.slope[1])
+    push_torque = jnp.cross(dist.push_offset, dist.push_force)
+    bodies = jnp.arange(robot.mj_model.nbody)[:, None] == dist.push_body
+    push_point = walker.data.xipos[dist.push_body] + dist.push_offset
+    push_wrench = jnp.concatenate([dist.push_force, push_torque])[None, :]
+    params = spec.residual_params
+
+    def tick(carry, _):
+        w, ticks_left, r_state = carry
+        active = ticks_left > 0
+        push = jnp.where(bodies & active, push_wrench, 0.0)
+        w = w.replace(data=w.data.replace(xfrc_applied=slope_w + push))
+        w, tinfo = ctl.control_tick(spec.ctrl, w)
+        r_state, r, flag = residual.residual_step(params, r_state, residual.inputs_from_tick(tinfo),
+                                                  ccfg.dt_s)
+        return (w, ticks_left - 1, r_state), (tinfo, r, flag, active, w.data.qpos)
+
+    (walker, ticks_left, res), (tinfo, res_r, res_flag, active, qpos) = jax.lax.scan(
+        tick, (walker, dist.push_ticks_left, res), None, length=cfg.ticks_per_step)
+    dist = dist.replace(push_ticks_left=jnp.maximum(ticks_left, 0))
+    return walker, dist, res, Ticks(info=tinfo, residual_r=res_r, residual_flag=res_flag,
+                                    push_active=active, qpos=qpos, push_point=push_point)
+
+
+@struct.dataclass
+class Outcome:
+    """How the agent step ended the episode (or not).
+
+    reasons: {name: () bool} the termination reasons that end it (terminal_reasons);
+    terminated, completed (the plan, not terminated), truncated (completed or
+    max_agent_steps, not terminated), done = terminated | truncated; timing: the step
+    timing after the step.
+    """
+
+    reasons: dict
+    terminated: jax.Array
+    completed: jax.Array
+    truncated: jax.Array
+    done: jax.Array
+    timing: plan_lib.StepTiming
+
+
+def episode_outcome(spec: EnvSpec, walker: ctl.WalkerState, ticks: Ticks, agent_steps) -> Outcome:
+    """Terminations (the physics of the K ticks), plan completion (step index >= n - 3)
+    and truncation, `agent_steps` counting this step."""
+    cfg, ctrl = spec.cfg, spec.ctrl
+    found = terminations.detect(ticks.info, ctrl.mpc.primal_tol, ctrl.cfg.h, ctrl.robot.sole_size)
+    reasons = terminal_reasons(cfg, found)
+    terminated = terminations.terminated(reasons)
+    cs = walker.controller
+    timing = plan_lib.step_timing(cs.plan, cs.tick)
+    completed = (timing.index >= cs.plan.num_steps - 3) & ~terminated
+    truncated = (completed | (agent_steps >= cfg.max_agent_steps)) & ~terminated
+    return Outcome(reasons=reasons, terminated=terminated, completed=completed, truncated=truncated,
+                   done=terminated | truncated, timing=timing)
+
+
+@struct.dataclass
+class Tracking:
+    """What the reward and the metrics compare after the step: CoM velocity and its
+    world-frame reference (3,), L and L_des (3,) about the support sole (zeros unless
+    approach 4)."""
+
+    com_vel: jax.Array
+    vref_world: jax.Array
+    ang_mom: jax.Array
+    ang_mom_des: jax.Array
+
+
+def tracking(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks: Ticks,
+             timing: plan_lib.StepTiming) -> Tracking:
+    """Tracking after the step (state: the EnvState before it; timing: after it): the
+    plan's reference velocity of the current step rotated to the world by its footstep's
+    yaw; L about the support sole and L_des at the tick only where approach 4 has L_des."""
+    cs = walker.controller
+    vref = spec.pool_vrefs[state.plan_index, timing.index]
+    vref_world = geometry.to_world(cs.plan.pose[timing.index, 2], vref)
+    l_now = l_des = jnp.zeros(3)
+    if spec.l_des is not None:
+        support_xyz = ticks.info.sole_pos[-1, jnp.where(timing.support_left, 0, 1)]
+        l_now = kinematics.angular_momentum(spec.ctrl.robot, walker.data, support_xyz)
+        l_des = _l_des_at(spec, state.plan_index, cs.tick)
+    return Tracking(com_vel=ticks.info.com_vel[-1], vref_world=vref_world, ang_mom=l_now, ang_mom_des=l_des)
+
+
+def reward_inputs(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks: Ticks, act: Action,
+                  outcome: Outcome, track: Tracking) -> rewards.RewardInputs:
+    """rewards.RewardInputs of the step (state: the EnvState before it)."""
+    cs, timing = walker.controller, outcome.timing
+    support_pose = cs.plan.pose[timing.index]
+    nxt = jnp.minimum(timing.index + 1, cs.plan.num_steps - 1)
+    return rewards.RewardInputs(
+        terminations=outcome.reasons,
+        single_support=timing.single_support, com_height=ticks.info.com_pos[-1, 2],
+        com_height_ref=jnp.asarray(spec.ctrl.cfg.h, jnp.float32),
+        action=act.applied, remaining_swing=timing.swing_remaining,
+        reached_new_step=timing.index > state.last_step_index, step_index=timing.index,
+        plan_completed=outcome.completed, com_vel=track.com_vel[:2], com_vel_ref=track.vref_world[:2],
+        next_footstep=geometry.rel_pose(support_pose, cs.plan.pose[nxt])[:2],
+        next_footstep_orig=geometry.rel_pose(support_pose, state.nominal_plan.pose[nxt])[:2],
+        ang_mom=track.ang_mom[:2], ang_mom_des=track.ang_mom_des[:2])
+
+
+def step_metrics(terms: dict, outcome: Outcome, level, push_onset, ticks: Ticks, act: Action, disp_info,
+                 track: Tracking) -> dict:
+    """metrics of one agent step (keys METRIC_NAMES); level: the curriculum's after it."""
+    mpc = ticks.info
+    metrics = {f"reward/{k}": jnp.nan_to_num(terms[k]) for k in rewards.REWARD_NAMES}
+    metrics.update({f"termination/{r}": v.astype(jnp.float32) for r, v in outcome.reasons.items()})
+    metrics.update({"level": jnp.where(outcome.done, level, 0).astype(jnp.float32),
+                    "plan_completed": outcome.completed.astype(jnp.float32),
+                    "pushes": push_onset.astype(jnp.float32),
+                    # IS-MPC status (an episode end only with terminate_on_mpc_failure)
+                    "mpc/failed_ticks": jnp.sum(~mpc.mpc_converged).astype(jnp.float32),
+                    "mpc/max_primal_residual": jnp.nan_to_num(jnp.max(mpc.mpc_primal_residual)),
+                    "displacement_norm": jnp.linalg.norm(disp_info.applied_first[:2]),
+                    "com_vel_error": jnp.nan_to_num(jnp.linalg.norm(track.com_vel[:2]
+                                                                    - track.vref_world[:2])),
+                    "intervened": act.gate * (jnp.max(jnp.abs(act.delta)) > 0),
+                    "residual_flagged": jnp.any(ticks.residual_flag).astype(jnp.float32)})
+    assert set(metrics) == set(METRIC_NAMES), sorted(set(metrics) ^ set(METRIC_NAMES))
+    return metrics
+
+
+def zero_metrics() -> dict:
+    return {k: jnp.zeros(()) for k in METRIC_NAMES}
+
+
+@struct.dataclass
+class Transition:
+    """What an agent step returns besides the new EnvState (one env).
+
+    obs: the stacked observation; reward () (finite); done, truncated () bool;
+    terminated () bool; metrics {METRIC_NAMES: ()}; reset_key: the key of the reset
+    that replaces the episode if done; trace: per-step evaluation trace (per tick: CoM,
+    ZMP, residual r and its flag, push activity, qpos, IS-MPC status; the step's push,
+    xi, gate, step index, |L - L_des|).
+    """
+
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    truncated: jax.Array
+    terminated: jax.Array
+    metrics: dict
+    reset_key: jax.Array
+    trace: dict
+
+
+def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturbance | None = None):
+    """One agent step WITHOUT the reset: (the episode's own EnvState after it, Transition)."""
+    cfg = spec.cfg
+    key, k_push, k_reset = jax.random.split(state.rng, 3)
+    act = decode_action(cfg, action, state.residual_flag)
+    walker, timing, disp_info = apply_action(spec, state.walker, state.nominal_plan, act,
+                                             state.disturbance.slope)
+    dist = force_push(cfg, state.disturbance, forced)
+    dist = sample_push(spec, dist, k_push, timing, state.curriculum.level)
+    # a push (random or forced) starts when its full duration is loaded
+    push_onset = dist.push_ticks_left == cfg.push_ticks
+    push_force = dist.push_force
+    walker, dist, res, ticks = run_ticks(spec, walker, dist, state.residual)
+
+    agent_steps = state.agent_steps + 1
+    outcome = episode_outcome(spec, walker, ticks, agent_steps)
+    track = tracking(spec, state, walker, ticks, outcome.timing)
+    terms = rewards.compute_rewards(cfg, reward_inputs(spec, state, walker, ticks, act, outcome, track))
+    reward = jnp.nan_to_num(terms["total"], nan=cfg.reward_floor, posinf=0.0, neginf=cfg.reward_floor)
+    cur = curriculum.update_curriculum(cfg, state.curriculum, outcome.completed, outcome.terminated)
+    metrics = step_metrics(terms, outcome, cur.level, push_onset, ticks, act, disp_info, track)
+
+    cs = walker.controller
+    meas = observation.measurement_from_ticks(ticks.info, track.ang_mom)
+    frame = observation.observe(spec.layout, cs.plan, state.nominal_plan, cs.tick, meas,
+                                spec.pool_vrefs[state.plan_index],
+                                track.ang_mom_des if spec.l_des is not None else None)
+    stack = observation.push_frame(spec.layout, state.obs_history, frame)
+    new_state = state.replace(walker=walker, disturbance=dist, residual=res,
+                              residual_flag=ticks.residual_flag[-1], obs_history=stack, rng=key,
+                              curriculum=cur, agent_steps=agent_steps, last_step_index=outcome.timing.index)
+    info = ticks.info
+    trace = {"com_pos": info.com_pos, "zmp": info.zmp_measured, "residual": ticks.residual_r,
+             "residual_flag": ticks.residual_flag, "push_active": ticks.push_active,
+             "push_point": ticks.push_point, "push_force": push_force, "xi": act.xi,
+             "acted": metrics["intervened"], "step_index": outcome.timing.index, "qpos": ticks.qpos,
+             "mpc_converged": info.mpc_converged, "mpc_primal_residual": info.mpc_primal_residual,
+             # approach 4: e_L = |L - L_des| (x, y) about the support sole (0 otherwise)
+             "ang_mom_error": jnp.linalg.norm(track.ang_mom[:2] - track.ang_mom_des[:2])}
+    return new_state, Transition(obs=stack, reward=reward, done=outcome.done, truncated=outcome.truncated,
+                                 terminated=outcome.terminated, metrics=metrics, reset_key=k_reset,
+                                 trace=trace)
+
+
+def reset_where_done(spec: EnvSpec, state: EnvState, done, reset_key) -> EnvState:
+    """The EnvState with a finished episode (done) replaced by a fresh one: new plan from
+    the curriculum, slope, randomness; the whole controller state re-initialised; the
+    curriculum and the key carried over."""
+    fresh = start_episode(spec, state.rng, reset_key, state.curriculum)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, state)
+
+
+# ---- the brax adapter ----------------------------------------------------------------------
+
+@struct.dataclass
+class StepAux:
+    """`advance`'s second output: reset_key (the reset `step` would do), terminated () bool
+    (the episode ended by a failure this step), trace (Transition.trace)."""
+
+    reset_key: jax.Array
+    terminated: jax.Array
+    trace: dict
+
+
+class FootstepEnv(Env):
+    """brax Env of the footstep-adaptation agent on any robot of robots.ROBOTS: obs
+    (observation_layout(cfg).size,), action (3,) [+xi] [+gate]. A thin adapter over the
+    pure stages above (`EnvSpec` + `EnvState`)."""
 
     def __init__(self, cfg: EnvConfig | None = None, controller: ctl.Controller | None = None,
                  desired_angular_momentum: np.ndarray | None = None):
-        self.cfg = cfg or EnvConfig()
-        timing = STEP_TIMINGS[self.cfg.step_timing]
-        self.ctrl = controller or make_env_controller(self.cfg)
-        if self.ctrl.robot.name != self.cfg.robot:
-            raise ValueError(f"EnvConfig.robot = {self.cfg.robot!r} but the controller walks "
-                             f"{self.ctrl.robot.name!r}")
-        mismatch = {k: getattr(self.ctrl.cfg, k) for k, v in timing.items() if getattr(self.ctrl.cfg, k) != v}
-        if mismatch:
-            raise ValueError(f"EnvConfig.step_timing = {self.cfg.step_timing!r} is {timing} but the "
-                             f"controller's config has {mismatch}")
-        # the anti-collision box from the robot's sole where not given
-        sole_length, sole_width = self.ctrl.robot.sole_size
-        self.cfg = dataclasses.replace(
-            self.cfg,
-            collision_box_x=self.cfg.collision_box_x or sole_length,
-            collision_box_y=self.cfg.collision_box_y or round(sole_width + 0.04, 6))
-        robot, ccfg = self.ctrl.robot, self.ctrl.cfg
-        # evaluation: one plan (which may be a validation plan); training: the pool
-        self.pool = (self.cfg.eval_plan,) if self.cfg.eval_plan else curriculum.plan_pool(self.cfg)
-        vrefs, lengths = [], []
-        for name in self.pool:
-            rows = np.asarray(plan_lib.NAMED_PLANS[name], np.float32)
-            pad = np.repeat(rows[-1:], ccfg.plan_capacity - len(rows), axis=0)
-            vrefs.append(np.concatenate([rows, pad]))
-            lengths.append(len(rows))
-        self._pool_vrefs = jnp.asarray(np.stack(vrefs))  # (P, S, 3)
-        self._pool_lengths = jnp.asarray(lengths, jnp.int32)
-        self.residual_params = residual.make_residual_params(
-            ccfg, gain=self.cfg.residual_gain, threshold=self.cfg.residual_threshold,
-            window=self.cfg.residual_window)
-        self._init_walker = ctl.init_walker(self.ctrl, ctl.build_plan(self.ctrl, self.cfg.default_plan))
-        self._push_bodies = np.array([robot.torso_body, robot.base_body,
-                                      int(robot.mj_model.site_bodyid[robot.left_sole_site]),
-                                      int(robot.mj_model.site_bodyid[robot.right_sole_site])])
-        if self.cfg.angular_momentum_obs or self.cfg.use_ang_mom_reward:
-            if desired_angular_momentum is None:
-                desired_angular_momentum = nominal_angular_momentum(self.ctrl, self.pool)
-            self._l_des = jnp.asarray(desired_angular_momentum, jnp.float32)  # (P, T, 3)
-        else:
-            self._l_des = None
+        self.spec = make_env_spec(cfg, controller, desired_angular_momentum)
+
+    @property
+    def cfg(self) -> EnvConfig:
+        return self.spec.cfg
+
+    @property
+    def ctrl(self) -> ctl.Controller:
+        return self.spec.ctrl
+
+    @property
+    def pool(self) -> tuple:
+        return self.spec.pool
+
+    @property
+    def layout(self) -> ObsLayout:
+        """The observation's named blocks (observation.ObsLayout)."""
+        return self.spec.layout
+
+    @property
+    def push_bodies(self) -> np.ndarray:
+        """(4,) body ids a push may hit, in env_state.PUSH_BODY_NAMES order."""
+        return self.spec.push_bodies
+
+    @property
+    def desired_angular_momentum(self):
+        """(P, T, 3) L_des of the pool (approach 4), or None: hand it to an env of the same
+        controller and pool to skip its nominal rollouts."""
+        return self.spec.l_des
 
     # ---- sizes ----------------------------------------------------------------------
     @staticmethod
     def sizes_only(cfg: EnvConfig) -> dict:
         """observation_size / action_size of an env with this config, without building it."""
-        single = OBS_SIZE + (6 if cfg.angular_momentum_obs else 0)
-        return {"observation_size": single * cfg.frame_stack,
+        return {"observation_size": observation_layout(cfg).size,
                 "action_size": 3 + int(cfg.learn_xi) + int(cfg.gate)}
 
     @property
     def single_obs_size(self) -> int:
-        return self.sizes_only(self.cfg)["observation_size"] // self.cfg.frame_stack
+        return self.spec.layout.frame_size
 
     @property
     def observation_size(self) -> int:
-        return self.sizes_only(self.cfg)["observation_size"]
+        return self.spec.layout.size
 
     @property
     def action_size(self) -> int:
@@ -152,322 +597,44 @@ class HRP4Env(Env):
     def backend(self) -> str:
         return "mjx"
 
-    # ---- episode start ----------------------------------------------------------------
-    def _new_episode(self, key, level):
-        cfg, ccfg, robot = self.cfg, self.ctrl.cfg, self.ctrl.robot
-        k_plan, k_tx, k_ty = jax.random.split(key, 3)
-        if cfg.eval_plan:
-            plan_index = jnp.zeros((), jnp.int32)
-        else:
-            plan_index = curriculum.sample_plan_index(k_plan, level, cfg)
-        plan = plan_lib.make_plan(self._pool_vrefs[plan_index], self._pool_lengths[plan_index],
-                                  robot.init_left_sole, robot.init_right_sole, ccfg)
-        lo, hi = curriculum.slope_range(level, cfg)
-        mag = jax.random.uniform(k_tx, (2,), minval=lo, maxval=hi)
-        sign = jnp.where(jax.random.bernoulli(k_ty, 0.5, (2,)), 1.0, -1.0)
-        slope = mag * sign
-        if cfg.fixed_slope_x is not None:
-            slope = jnp.array([cfg.fixed_slope_x, cfg.fixed_slope_y], jnp.float32)
-        walker = self._init_walker.replace(controller=self._init_walker.controller.replace(plan=plan))
-        return walker, plan, plan_index, slope
+    # ---- brax API ---------------------------------------------------------------------
+    def reset(self, rng: jax.Array, slope: jax.Array | None = None) -> State:
+        """The first state; `slope` (2,) rad replaces the sampled floor tilt (evaluations)."""
+        es = initial_state(self.spec, rng, slope)
+        # brax conventions: `steps` (EvalWrapper reads it) counts the episode's agent steps
+        # and on the step that ends an episode holds that episode's length
+        info = {"truncation": jnp.zeros(()), "steps": jnp.zeros((), jnp.int32)}
+        return State(pipeline_state=es, obs=es.obs_history, reward=jnp.zeros(()), done=jnp.zeros(()),
+                     metrics=zero_metrics(), info=info)
 
-    def reset(self, rng: jax.Array) -> State:
-        level0 = jnp.asarray(self.cfg.start_level, jnp.int32)
-        cur = curriculum.init_curriculum(self.cfg)
-        key, sub = jax.random.split(rng)
-        walker, plan, plan_index, slope = self._new_episode(sub, cur.level if self.cfg.curriculum else level0)
-        info = self._fresh_info(key, cur, plan, plan_index, slope)
-        obs1 = self._observe(walker, info, self._initial_meas())
-        stack = jnp.tile(obs1, (self.cfg.frame_stack,))
-        info["obs_history"] = stack
-        metrics = self._zero_metrics()
-        return State(pipeline_state=walker, obs=stack, reward=jnp.zeros(()), done=jnp.zeros(()),
-                     metrics=metrics, info=info)
+    def step(self, state: State, action: jax.Array, forced: ForcedDisturbance | None = None) -> State:
+        state, aux = self.advance(state, action, forced)
+        return self.reset_where_done(state, aux.reset_key)
 
-    def _fresh_info(self, key, cur, plan, plan_index, slope):
-        return {
-            "rng": key,
-            "curriculum": cur,
-            "nominal_plan": plan,
-            "plan_index": plan_index,
-            "slope": slope,
-            "push_ticks_left": jnp.zeros((), jnp.int32),
-            "push_body": jnp.zeros((), jnp.int32),
-            "push_force": jnp.zeros(3),
-            "push_offset": jnp.zeros(3),
-            "agent_steps": jnp.zeros((), jnp.int32),
-            # brax convention (EvalWrapper reads it): agent steps of the episode; on the
-            # step that ends an episode it holds that episode's length
-            "steps": jnp.zeros((), jnp.int32),
-            "last_step_index": jnp.zeros((), jnp.int32),
-            "truncation": jnp.zeros(()),
-            # energy-based residual observer (unprimed: its first tick only records E, P)
-            "residual": residual.init_residual(self.residual_params),
-            "residual_flag": jnp.zeros((), bool),
-        }
-
-    def _zero_metrics(self):
-        m = {f"reward/{k}": jnp.zeros(()) for k in rewards.REWARD_NAMES}
-        m.update({f"termination/{r}": jnp.zeros(()) for r in REASONS})
-        m.update({"level": jnp.zeros(()), "plan_completed": jnp.zeros(()), "pushes": jnp.zeros(()),
-                  "displacement_norm": jnp.zeros(()), "com_vel_error": jnp.zeros(()),
-                  "intervened": jnp.zeros(()), "residual_flagged": jnp.zeros(()),
-                  "mpc/failed_ticks": jnp.zeros(()), "mpc/max_primal_residual": jnp.zeros(())})
-        return m
-
-    # ---- observation ------------------------------------------------------------------
-    def _observe(self, walker: ctl.WalkerState, info, meas: dict):
-        """Eq. (5) in the support foot's frame (+ L, L_des for approach 4).
-
-        meas: com_pos (3,), com_vel (3,), sole_pos (2, 3), zmp (3,), zmp_ref (3,) (the
-        IS-MPC's ZMP), base_angvel (3,), ang_mom (3,) about the support sole.
-        """
-        cs = walker.controller
-        timing = plan_lib.step_timing(cs.plan, cs.tick)
-        support_pose = cs.plan.pose[timing.index]
-        support_xyz = meas["sole_pos"][jnp.where(timing.support_left, 0, 1)]
-        nxt = jnp.minimum(timing.index + 1, cs.plan.num_steps - 1)
-        obs = jnp.concatenate([
-            jnp.where(timing.support_left, jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0])),
-            timing.swing_remaining[None],
-            _in_frame(support_pose, meas["com_pos"] - support_xyz),
-            _in_frame(support_pose, meas["com_vel"]),
-            _in_frame(support_pose, meas["zmp"] - support_xyz),
-            self._current_vref(info, timing.index),
-            _in_frame(support_pose, meas["zmp_ref"] - support_xyz),
-            _in_frame(support_pose, meas["base_angvel"]),
-            _rel_pose(support_pose, cs.plan.pose[nxt]),
-            _rel_pose(support_pose, info["nominal_plan"].pose[nxt]),
-        ])
-        if self.cfg.angular_momentum_obs:
-            obs = jnp.concatenate([obs, meas["ang_mom"], self._l_des_at(info, cs.tick)])
-        return jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-
-    def _initial_meas(self):
-        r = self.ctrl.robot
-        com = jnp.asarray(r.init_com, jnp.float32)
-        zmp = jnp.array([com[0], com[1], 0.0])
-        return dict(com_pos=com, com_vel=jnp.zeros(3), sole_pos=jnp.asarray(self.ctrl.init_sole_pos),
-                    zmp=zmp, zmp_ref=zmp, base_angvel=jnp.zeros(3), ang_mom=jnp.zeros(3))
-
-    def _l_des_at(self, info, tick):
-        t = jnp.minimum(tick, self._l_des.shape[1] - 1)
-        return self._l_des[info["plan_index"], t]
-
-    def _current_vref(self, info, index):
-        return self._pool_vrefs[info["plan_index"], index]
-
-    # ---- step ---------------------------------------------------------------------------
-    def step(self, state: State, action: jax.Array) -> State:
-        state, aux = self.advance(state, action)
-        return self._reset_where_done(state, aux["reset_key"])
-
-    def advance(self, state: State, action: jax.Array) -> tuple[State, dict]:
+    def advance(self, state: State, action: jax.Array,
+                forced: ForcedDisturbance | None = None) -> tuple[State, StepAux]:
         """One agent step WITHOUT the reset: the returned state is the episode's own state
-        after the step (done set, but not yet replaced by a fresh episode), plus `aux`:
-        the key of the reset and a per-step trace for evaluation (per tick: CoM, ZMP,
-        residual r and its flag; the step's push, xi and gate). `step` = this + reset."""
-        cfg, ccfg, robot = self.cfg, self.ctrl.cfg, self.ctrl.robot
-        info = dict(state.info)
-        walker: ctl.WalkerState = state.pipeline_state
-        cs = walker.controller
-        key, k_push, k_reset = jax.random.split(info["rng"], 3)
+        after the step (done set, but not yet replaced by a fresh episode), plus StepAux.
+        `step` = this + `reset_where_done`. `forced`: an evaluation's push this step."""
+        es, tr = advance_state(self.spec, state.pipeline_state, action, forced)
+        info = {**state.info, "steps": es.agent_steps, "truncation": tr.truncated.astype(jnp.float32)}
+        out = State(pipeline_state=es, obs=tr.obs, reward=tr.reward, done=tr.done.astype(jnp.float32),
+                    metrics=tr.metrics, info=info)
+        return out, StepAux(reset_key=tr.reset_key, terminated=tr.terminated, trace=tr.trace)
 
-        # --- the action displaces the plan ---
-        delta = action[:3] * cfg.action_bound
-        xi = displacement.map_xi(action[3], cfg) if cfg.learn_xi else jnp.asarray(cfg.xi, jnp.float32)
-        gate = (action[-1] > 0.0).astype(jnp.float32) if cfg.gate else jnp.ones(())
-        if cfg.residual_gate:  # evaluation: act only while the observer flags a disturbance
-            gate = gate * info["residual_flag"].astype(jnp.float32)
-        timing = plan_lib.step_timing(cs.plan, cs.tick)
-        new_plan, disp_info = displacement.displace_plan(cs.plan, info["nominal_plan"], timing, delta, xi,
-                                                         gate, cfg)
-        # the reward's a (eq. 8-9) is the agent's action before the remaining-swing scaling
-        # (eq. 8 penalises it more as the swing ends; the scaled one would vanish there)
-        applied = jnp.clip(delta, -cfg.action_bound, cfg.action_bound) * gate
-        # the controller knows the true gravity (the slope), not the pushes
-        known = ctl.known_gravity(self.ctrl, info["slope"][0], info["slope"][1], cfg.id_knows_slope)
-        walker = walker.replace(controller=cs.replace(plan=new_plan, gravity=known))
-
-        # --- disturbances for this agent step ---
-        info = self._maybe_push(info, k_push, timing)
-        # a push (random or forced by an evaluation) starts when its full duration is loaded
-        push_onset = info["push_ticks_left"] == cfg.push_ticks
-        slope_w = disturbances.slope_wrench(robot, ccfg.g, info["slope"][0], info["slope"][1])
-        push_force = info["push_force"]
-        push_torque = jnp.cross(info["push_offset"], push_force)
-        bodies = jnp.arange(robot.mj_model.nbody)[:, None] == info["push_body"]
-        push_point = walker.data.xipos[info["push_body"]] + info["push_offset"]
-        res_params = self.residual_params
-
-        def tick(carry, _):
-            w, ticks_left, res = carry
-            active = ticks_left > 0
-            push = jnp.where(bodies & active, jnp.concatenate([push_force, push_torque])[None, :], 0.0)
-            w = w.replace(data=w.data.replace(xfrc_applied=slope_w + push))
-            w, tinfo = ctl.control_tick(self.ctrl, w)
-            res, r, flag = residual.residual_step(res_params, res, residual.inputs_from_tick(tinfo),
-                                                  ccfg.dt_s)
-            return (w, ticks_left - 1, res), (tinfo, r, flag, active, w.data.qpos)
-
-        (walker, ticks_left, res_state), (tinfo, res_r, res_flag, push_active, qpos) = jax.lax.scan(
-            tick, (walker, info["push_ticks_left"], info["residual"]), None, length=cfg.ticks_per_step)
-        info["push_ticks_left"] = jnp.maximum(ticks_left, 0)
-        info["residual"] = res_state
-        info["residual_flag"] = res_flag[-1]
-
-        # --- what happened ---
-        cs = walker.controller
-        timing = plan_lib.step_timing(cs.plan, cs.tick)
-        nonfinite = ~jnp.all(tinfo.finite) | ~jnp.all(jnp.isfinite(tinfo.com_pos))
-        primal_bad = jnp.any(tinfo.mpc_primal_residual > self.ctrl.mpc.primal_tol)
-        mpc_bad = ~jnp.all(tinfo.mpc_converged)
-        reasons = {
-            # a primal residual above tolerance: the ZMP must leave its box (infeasible /
-            # inaccurate); a dual residual only: not converged in the iteration budget
-            "mpc_inaccurate": mpc_bad & primal_bad,
-            "mpc_max_iters": mpc_bad & ~primal_bad,
-            "id_infeasible": ~jnp.all(tinfo.id_ok),
-            "feet_collision": self._feet_collide(tinfo.sole_pos[-1], tinfo.sole_yaw[-1]),
-            "fall": jnp.any((tinfo.com_pos[:, 2] < ccfg.h - walk.FALL_COM_DROP_M)
-                            | (tinfo.torso_tilt > walk.FALL_TILT_RAD)),
-            "nonfinite": nonfinite,
-        }
-        reasons = terminal_reasons(cfg, reasons)
-        terminated = functools.reduce(jnp.logical_or, reasons.values())
-        n = cs.plan.num_steps
-        completed = (timing.index >= n - 3) & ~terminated
-        info["agent_steps"] = info["agent_steps"] + 1
-        info["steps"] = info["agent_steps"]
-        truncated = (completed | (info["agent_steps"] >= cfg.max_agent_steps)) & ~terminated
-        done = terminated | truncated
-
-        # --- reward ---
-        com_vel = tinfo.com_vel[-1]
-        vref = self._current_vref(info, timing.index)
-        yaw = cs.plan.pose[timing.index, 2]
-        vref_world = jnp.concatenate([_yaw_rot2(yaw) @ vref[:2], vref[2:]])
-        support_pose = cs.plan.pose[timing.index]
-        nxt = jnp.minimum(timing.index + 1, n - 1)
-        new_step = timing.index > info["last_step_index"]
-        support_xyz = tinfo.sole_pos[-1, jnp.where(timing.support_left, 0, 1)]
-        l_now = l_des = jnp.zeros(3)
-        if self._l_des is not None:
-            l_now = kinematics.angular_momentum(robot, walker.data, support_xyz)
-            l_des = self._l_des_at(info, cs.tick)
-        r_in = rewards.RewardInputs(
-            mpc_inaccurate=reasons["mpc_inaccurate"], mpc_max_iters=reasons["mpc_max_iters"],
-            id_infeasible=reasons["id_infeasible"], feet_collision=reasons["feet_collision"],
-            fell=reasons["fall"] | reasons["nonfinite"],
-            single_support=timing.single_support, com_height=tinfo.com_pos[-1, 2],
-            com_height_ref=jnp.asarray(ccfg.h, jnp.float32),
-            action=applied, remaining_swing=timing.swing_remaining,
-            reached_new_step=new_step, step_index=timing.index, plan_completed=completed,
-            com_vel=com_vel[:2], com_vel_ref=vref_world[:2],
-            next_footstep=_rel_pose(support_pose, cs.plan.pose[nxt])[:2],
-            next_footstep_orig=_rel_pose(support_pose, info["nominal_plan"].pose[nxt])[:2],
-            ang_mom=l_now[:2], ang_mom_des=l_des[:2])
-        terms = rewards.compute_rewards(cfg, r_in)
-        reward = jnp.nan_to_num(terms["total"], nan=cfg.reward_floor, posinf=0.0, neginf=cfg.reward_floor)
-        info["last_step_index"] = timing.index
-
-        # --- curriculum and metrics of this step ---
-        cur = curriculum.update_curriculum(cfg, info["curriculum"], completed, terminated)
-        metrics = {f"reward/{k}": jnp.nan_to_num(terms[k]) for k in rewards.REWARD_NAMES}
-        metrics.update({f"termination/{r}": v.astype(jnp.float32) for r, v in reasons.items()})
-        # per-episode sums of these (brax's episode metrics) are: the level at the end of
-        # the episode, success (0/1), pushes received
-        metrics.update({"level": jnp.where(done, cur.level, 0).astype(jnp.float32),
-                        "plan_completed": completed.astype(jnp.float32),
-                        "pushes": push_onset.astype(jnp.float32),
-                        # IS-MPC status (an episode end only with terminate_on_mpc_failure)
-                        "mpc/failed_ticks": jnp.sum(~tinfo.mpc_converged).astype(jnp.float32),
-                        "mpc/max_primal_residual": jnp.nan_to_num(jnp.max(tinfo.mpc_primal_residual)),
-                        "displacement_norm": jnp.linalg.norm(disp_info.applied_first[:2]),
-                        "com_vel_error": jnp.nan_to_num(jnp.linalg.norm(com_vel[:2] - vref_world[:2])),
-                        "intervened": gate * (jnp.max(jnp.abs(delta)) > 0),
-                        "residual_flagged": jnp.any(res_flag).astype(jnp.float32)})
-
-        # --- observation of the continuing episode ---
-        info["curriculum"] = cur
-        meas = dict(com_pos=tinfo.com_pos[-1], com_vel=com_vel, sole_pos=tinfo.sole_pos[-1],
-                    zmp=tinfo.zmp_measured[-1], zmp_ref=tinfo.zmp_ref[-1], base_angvel=tinfo.base_angvel[-1],
-                    ang_mom=l_now)
-        obs1 = self._observe(walker, info, meas)
-        stack = jnp.concatenate([info["obs_history"][self.single_obs_size:], obs1])
-        info["obs_history"] = stack
-        info["rng"] = key
-        info["truncation"] = truncated.astype(jnp.float32)
-        trace = {"com_pos": tinfo.com_pos, "zmp": tinfo.zmp_measured, "residual": res_r,
-                 "residual_flag": res_flag, "push_active": push_active, "push_point": push_point,
-                 "push_force": push_force, "xi": xi, "acted": metrics["intervened"],
-                 "step_index": timing.index, "qpos": qpos, "mpc_converged": tinfo.mpc_converged,
-                 "mpc_primal_residual": tinfo.mpc_primal_residual,
-                 # approach 4: e_L = |L - L_des| (x, y) about the support sole (0 otherwise)
-                 "ang_mom_error": jnp.linalg.norm(l_now[:2] - l_des[:2])}
-        out = State(pipeline_state=walker, obs=stack, reward=reward, done=done.astype(jnp.float32),
-                    metrics=metrics, info=info)
-        return out, {"reset_key": k_reset, "trace": trace}
-
-    def _reset_where_done(self, state: State, k_reset: jax.Array) -> State:
-        """Replace a finished episode (done) by a fresh one: new plan from the curriculum,
-        slope, randomness; the whole controller state re-initialised."""
-        cfg, info = self.cfg, state.info
+    def reset_where_done(self, state: State, reset_key: jax.Array) -> State:
+        """A finished episode (done) replaced by a fresh one; brax's info (truncation,
+        steps: the ended episode's) and the wrappers' entries pass through."""
         done = state.done > 0
-        cur = info["curriculum"]
-        level = cur.level if cfg.curriculum else jnp.asarray(cfg.start_level, jnp.int32)
-        fresh_walker, fresh_plan, fresh_index, fresh_slope = self._new_episode(k_reset, level)
-        fresh_info = self._fresh_info(info["rng"], cur, fresh_plan, fresh_index, fresh_slope)
-        fresh_obs1 = self._observe(fresh_walker, fresh_info, self._initial_meas())
-        fresh_stack = jnp.tile(fresh_obs1, (cfg.frame_stack,))
-        fresh_info["obs_history"] = fresh_stack
-        fresh_info["truncation"] = info["truncation"]
+        es = reset_where_done(self.spec, state.pipeline_state, done, reset_key)
+        return state.replace(pipeline_state=es, obs=jnp.where(done, es.obs_history, state.obs))
 
-        def pick(a, b):
-            return jnp.where(done, a, b)
 
-        walker = jax.tree_util.tree_map(pick, fresh_walker, state.pipeline_state)
-        obs = pick(fresh_stack, state.obs)
-        keep_keys = ("truncation", "steps")
-        # keys the env does not own (added by wrappers) pass through untouched
-        new_info = {k: (info[k] if k in keep_keys or k not in fresh_info
-                        else jax.tree_util.tree_map(pick, fresh_info[k], info[k]))
-                    for k in info}
-        return state.replace(pipeline_state=walker, obs=obs, info=new_info)
-
-    # ---- helpers ------------------------------------------------------------------------
-    def _maybe_push(self, info, key, timing):
-        """Start a push with push_probability if none is active (body: torso, base, or the
-        swing foot, the latter only in single support); force horizontal, random direction."""
-        cfg = self.cfg
-        k_p, k_body, k_mag, k_dir, k_off, k_offdir = jax.random.split(key, 6)
-        lo, hi = curriculum.push_force_range(info["curriculum"].level, cfg)
-        start = (jax.random.uniform(k_p) < cfg.push_probability) & (info["push_ticks_left"] <= 0)
-        start = start & (hi > 0)
-        choices = jnp.where(timing.single_support, 3, 2)  # swing foot only in single support
-        pick = jnp.minimum(jnp.floor(jax.random.uniform(k_body) * choices).astype(jnp.int32), choices - 1)
-        swing_body = jnp.where(timing.support_left, self._push_bodies[3], self._push_bodies[2])
-        body = jnp.where(pick == 2, swing_body, jnp.asarray(self._push_bodies)[pick])
-        mag = jax.random.uniform(k_mag, minval=lo, maxval=hi)
-        ang = jax.random.uniform(k_dir, minval=-jnp.pi, maxval=jnp.pi)
-        force = mag * jnp.array([jnp.cos(ang), jnp.sin(ang), 0.0])
-        off_dir = jax.random.normal(k_offdir, (3,))
-        off_dir = off_dir / jnp.maximum(jnp.linalg.norm(off_dir), 1e-6)
-        offset = off_dir * jax.random.uniform(k_off, minval=cfg.push_offset_min, maxval=cfg.push_offset_max)
-        info = dict(info)
-        info["push_ticks_left"] = jnp.where(start, cfg.push_ticks, info["push_ticks_left"])
-        info["push_body"] = jnp.where(start, body, info["push_body"])
-        still = info["push_ticks_left"] > 0
-        info["push_force"] = jnp.where(start, force, jnp.where(still, info["push_force"], 0.0))
-        info["push_offset"] = jnp.where(start, offset, info["push_offset"])
-        return info
-
-    def _feet_collide(self, sole_pos, sole_yaw):
-        """The sole boxes overlap (right sole's centre inside the left sole's rectangle
-        grown by the other sole, in the left sole's frame; exact for parallel feet)."""
-        sole_length, sole_width = self.ctrl.robot.sole_size
-        rel = _yaw_rot2(sole_yaw[0]).T @ (sole_pos[1, :2] - sole_pos[0, :2])
-        return (jnp.abs(rel[0]) < sole_length) & (jnp.abs(rel[1]) < sole_width)
+def __getattr__(name):
+    if name == "HRP4Env":  # the adapter's name before it walked other robots
+        warnings.warn("hrp4_mjx.env.HRP4Env is deprecated: use FootstepEnv", DeprecationWarning, stacklevel=2)
+        return FootstepEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def nominal_angular_momentum(ctrl: ctl.Controller, pool, cache_dir: str | None = None) -> np.ndarray:
@@ -510,16 +677,14 @@ class EpisodeStatsWrapper(Wrapper):
     """brax's EpisodeWrapper bookkeeping (info['episode_metrics'], info['episode_done'])
     for an env that ends and resets its own episodes: sums of the reward and of every
     metric over the current episode, restarted after a done. No step counting, no
-    forced truncation (the env truncates itself)."""
+    forced truncation (the env truncates itself). Pure: returns a new info dict."""
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
         zeros = jnp.zeros(rng.shape[:-1])
-        state.info["episode_done"] = zeros
         metrics = {"sum_reward": zeros, "length": zeros}
         metrics.update({k: zeros for k in state.metrics})
-        state.info["episode_metrics"] = metrics
-        return state
+        return state.replace(info={**state.info, "episode_done": zeros, "episode_metrics": metrics})
 
     def step(self, state: State, action: jax.Array) -> State:
         prev_done = state.info["episode_done"]
@@ -529,9 +694,7 @@ class EpisodeStatsWrapper(Wrapper):
         metrics = {"sum_reward": previous["sum_reward"] * keep + state.reward,
                    "length": previous["length"] * keep + 1.0}
         metrics.update({k: previous[k] * keep + v for k, v in state.metrics.items()})
-        state.info["episode_metrics"] = metrics
-        state.info["episode_done"] = state.done
-        return state
+        return state.replace(info={**state.info, "episode_metrics": metrics, "episode_done": state.done})
 
 
 def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int = 1,
@@ -543,3 +706,12 @@ def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int =
         raise ValueError(f"action_repeat must be 1 (K ticks per step is EnvConfig.ticks_per_step), "
                          f"got {action_repeat}")
     return EpisodeStatsWrapper(VmapWrapper(env))
+
+
+__all__ = ["FootstepEnv", "EnvSpec", "EnvState", "ForcedDisturbance", "Disturbance", "StepAux", "Transition",
+           "Action", "Ticks", "Outcome", "Tracking", "make_env_spec", "make_env_controller", "initial_state",
+           "start_episode", "sample_episode", "decode_action", "apply_action", "force_push", "sample_push",
+           "run_ticks", "episode_outcome", "tracking", "reward_inputs", "step_metrics", "advance_state",
+           "reset_where_done", "nominal_angular_momentum", "EpisodeStatsWrapper", "wrap_for_training",
+           "REASONS", "TERMINATIONS", "terminal_reasons", "OBS_LAYOUT", "OBS_SIZE", "PUSH_BODY_NAMES",
+           "METRIC_NAMES"]

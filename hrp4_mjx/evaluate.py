@@ -33,9 +33,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hrp4_mjx.env import REASONS, HRP4Env
+from hrp4_mjx.env import FootstepEnv
 from hrp4_mjx.env_config import EnvConfig, make_env_config
+from hrp4_mjx.env_state import PUSH_BODY_NAMES, ForcedDisturbance
 from hrp4_mjx.scenarios import SCENARIOS
+from hrp4_mjx.terminations import REASONS
 
 DETECTION_HORIZON_TICKS = 100  # 1 s: a push not flagged by then counts as missed
 # the hybrid's p(act): "after a push" = the agent steps 1..5 after its onset (the 5 steps
@@ -67,7 +69,7 @@ class Agent:
 def nominal_agent(approach: str = "approach3") -> Agent:
     """The plain IS-MPC: a zero action (no displacement; with a gate, the gate is closed)."""
     env_cfg = make_env_config(approach)
-    size = HRP4Env.sizes_only(env_cfg)["action_size"]
+    size = FootstepEnv.sizes_only(env_cfg)["action_size"]
 
     def act(obs, key):
         del key
@@ -138,8 +140,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
 @dataclasses.dataclass(frozen=True)
 class ForcedPush:
     """Per-episode pushes fixed in advance (sweeps): at agent step `step` (-1: none), force
-    (3,) N on body index `body` (an index into HRP4Env._push_bodies: 0 torso, 1 base) at its
-    CoM, for the env's push_ticks."""
+    (3,) N on body index `body` (an index into env_state.PUSH_BODY_NAMES, i.e. into
+    FootstepEnv.push_bodies: 0 torso, 1 base) at its CoM, for the env's push_ticks."""
 
     step: np.ndarray  # (E,) int
     force: np.ndarray  # (E, 3)
@@ -192,7 +194,7 @@ def _episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, 
     per-episode input (forced pushes, open-loop actions) is an argument of run_chunk, not a
     constant baked into it, so repeated calls with the same shapes (the oracle's rounds and
     batch chunks) reuse one compiled program instead of recompiling (tens of s each)."""
-    env = HRP4Env(env_cfg)
+    env = FootstepEnv(env_cfg)
     reset = jax.jit(jax.vmap(env.reset))
     advance = jax.vmap(env.advance)
     gate_prob = agent.gate_prob
@@ -201,23 +203,20 @@ def _episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, 
         state, finished, acc, det, key, i = carry
         push_step, push_force, push_body, actions = inputs
         key, k_act = jax.random.split(key)
-        info = dict(state.info)
-        forced = push_step == i
-        info["push_ticks_left"] = jnp.where(forced, env_cfg.push_ticks, info["push_ticks_left"])
-        info["push_body"] = jnp.where(forced, push_body, info["push_body"])
-        info["push_force"] = jnp.where(forced[:, None], push_force, info["push_force"])
-        info["push_offset"] = jnp.where(forced[:, None], 0.0, info["push_offset"])
-        state = state.replace(info=info)
+        # this step's forced pushes (at the body's CoM), handed to the env's step
+        forced = ForcedDisturbance(push=push_step == i,
+                                   push_body=jnp.broadcast_to(push_body, push_step.shape),
+                                   push_force=push_force, push_offset=jnp.zeros_like(push_force))
         if open_loop:  # step i's row; zeros (no displacement, gate closed) past the sequence
             horizon = actions.shape[1]
             action = jnp.where(i < horizon, actions[:, jnp.minimum(i, horizon - 1)], 0.0)
         else:
             action = agent.act(state.obs, k_act)
         p_act = gate_prob(state.obs) if gate_prob is not None else jnp.zeros(state.done.shape)
-        new, aux = advance(state, action)
+        new, aux = advance(state, action, forced)
         live = ~finished
         ended = live & (new.done > 0)
-        terminated = functools.reduce(jnp.logical_or, [new.metrics[f"termination/{r}"] > 0 for r in REASONS])
+        terminated = aux.terminated
         m = new.metrics
         acc = dict(acc)
         acc["steps"] = acc["steps"] + live
@@ -239,10 +238,10 @@ def _episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, 
         acc["timeout"] = acc["timeout"] + (ended & ~terminated & (m["plan_completed"] <= 0))
         for r in REASONS:
             acc[f"reason/{r}"] = acc[f"reason/{r}"] + (ended & (m[f"termination/{r}"] > 0))
-        det_new = jax.vmap(lambda d, t: _detect_update(d, t, DETECTION_HORIZON_TICKS))(det, aux["trace"])
+        det_new = jax.vmap(lambda d, t: _detect_update(d, t, DETECTION_HORIZON_TICKS))(det, aux.trace)
         det = jax.tree_util.tree_map(lambda a, b: jnp.where(_bcast(live, a), a, b), det_new, det)
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(_bcast(live, a), a, b), new, state)
-        rec = {k: v[:record] for k, v in aux["trace"].items()}
+        rec = {k: v[:record] for k, v in aux.trace.items()}
         rec["p_act"] = p_act[:record]
         rec["live"] = live[:record]
         rec["com_vel_error"] = m["com_vel_error"][:record]
@@ -282,23 +281,22 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
     if slopes is not None and np.shape(slopes) != (episodes, 2):
         raise ValueError(f"slopes must have shape ({episodes}, 2), got {np.shape(slopes)}")
     if actions is not None:
-        size = HRP4Env.sizes_only(env_cfg)["action_size"]
+        size = FootstepEnv.sizes_only(env_cfg)["action_size"]
         if np.ndim(actions) != 3 or np.shape(actions)[0] != episodes or np.shape(actions)[2] != size:
             raise ValueError(f"actions must have shape ({episodes}, T, {size}), got {np.shape(actions)}")
     if reset_keys is not None and np.shape(reset_keys) != (episodes, 2):
         raise ValueError(f"reset_keys must have shape ({episodes}, 2), got {np.shape(reset_keys)}")
     record = max(0, min(record, episodes))
     env, reset, run_chunk = episode_program(env_cfg, agent, record, chunk, actions is not None)
-    state = reset(episode_keys(seed, episodes) if reset_keys is None else jnp.asarray(reset_keys))
-    if slopes is not None:
-        state.info["slope"] = jnp.asarray(slopes, jnp.float32)
+    state = reset(episode_keys(seed, episodes) if reset_keys is None else jnp.asarray(reset_keys),
+                  None if slopes is None else jnp.asarray(slopes, jnp.float32))
     push_step = jnp.full((episodes,), -1, jnp.int32)
     push_force = jnp.zeros((episodes, 3))
-    push_body = jnp.asarray(env._push_bodies)[0]
+    push_body = jnp.asarray(env.push_bodies)[0]
     if forced_push is not None:
         push_step = jnp.asarray(forced_push.step, jnp.int32)
         push_force = jnp.asarray(forced_push.force, jnp.float32)
-        push_body = jnp.asarray(env._push_bodies)[forced_push.body]
+        push_body = jnp.asarray(env.push_bodies)[forced_push.body]
     inputs = (push_step, push_force, push_body,
               None if actions is None else jnp.asarray(actions, jnp.float32))
 
@@ -322,8 +320,8 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
         if done_count == episodes or steps >= env_cfg.max_agent_steps + chunk:
             break
     state, finished, acc, det = carry[:4]
-    plan = state.pipeline_state.controller.plan
-    nominal = state.info["nominal_plan"]
+    plan = state.pipeline_state.walker.controller.plan
+    nominal = state.pipeline_state.nominal_plan
     dev = jnp.linalg.norm(plan.pose[..., :2] - nominal.pose[..., :2], axis=-1)  # (E, S)
     real = jnp.arange(dev.shape[1])[None, :] < plan.num_steps[:, None]
     out = {k: np.asarray(v) for k, v in acc.items()}
@@ -338,7 +336,7 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
     out["plan_support_left"] = np.asarray(plan.support_left[:record])
     out["nominal_pose"] = np.asarray(nominal.pose[:record])
     out["num_steps"] = np.asarray(plan.num_steps[:record])
-    out["slope"] = np.asarray(state.info["slope"])
+    out["slope"] = np.asarray(state.pipeline_state.disturbance.slope)
     out["wall_s"] = time.time() - t0
     out["env"] = env
     return out
@@ -488,7 +486,8 @@ def slope_sweep_grid(angles_deg, episodes_per_point: int, directions=SLOPE_DIREC
     return dataclasses.replace(grid, slopes=slopes)
 
 
-PUSH_BODIES = {"torso": 0, "base": 1}  # indices into HRP4Env._push_bodies
+# the bodies a sweep may push: indices into PUSH_BODY_NAMES (FootstepEnv.push_bodies)
+PUSH_BODIES = {name: PUSH_BODY_NAMES.index(name) for name in ("torso", "base")}
 
 
 def push_sweep_grid(forces_n, episodes_per_point: int, directions: int = 8, push_step: int = 40,

@@ -5,9 +5,10 @@ episode's own disturbances and searches the agent's action space with the batche
 simulator for an open-loop displacement sequence that completes it. Episode e is the
 episode `evaluate.run_episodes` plays as episode e with the same seed: the same reset key
 (`evaluate.episode_keys`), hence the same plan, slope and push randomness. Pushes are
-drawn from `info['rng']` inside `HRP4Env.advance`; their timing, force and body depend
-only on that key and on the step timing, which actions never change, so every copy of an
-episode receives the same pushes whatever its actions (checked in tests/test_oracle.py).
+drawn from the episode's key (`EnvState.rng`) inside `FootstepEnv.advance`; their
+timing, force and body depend only on that key and on the step timing, which actions
+never change, so every copy of an episode receives the same pushes whatever its actions
+(checked in tests/test_oracle.py).
 
 Why it is an upper bound: a policy maps what it observes to an action, so whatever it
 does in an episode is ONE open-loop action sequence of that episode; the oracle searches
@@ -69,9 +70,10 @@ import numpy as np
 
 from hrp4_mjx import controller as ctl
 from hrp4_mjx import evaluate
-from hrp4_mjx.env import REASONS, HRP4Env
+from hrp4_mjx.env import FootstepEnv
 from hrp4_mjx.env_config import EnvConfig
 from hrp4_mjx.oracle_config import SIGMAS, STRATEGIES, SearchConfig
+from hrp4_mjx.terminations import REASONS
 
 _CHUNK = 20  # agent steps per compiled simulator call (run_episodes' default)
 
@@ -99,7 +101,7 @@ def full_actions(searched: np.ndarray, env_cfg: EnvConfig) -> np.ndarray:
     return np.concatenate([searched, np.where(acting, 1.0, -1.0).astype(searched.dtype)], axis=-1)
 
 
-def horizon_steps(env: HRP4Env) -> int:
+def horizon_steps(env: FootstepEnv) -> int:
     """Agent steps until the plan is completed (step index n - 3), capped by
     max_agent_steps: actions beyond it cannot matter."""
     if not env.cfg.eval_plan:

@@ -5,7 +5,9 @@ the kinematics are recomputed (``mj_kinematics``, ``mj_comPos``, ``mj_camlight``
 the scene is drawn by ``mujoco.Renderer`` with overlays appended to ``renderer.scene``
 after ``update_scene``:
 
-* planned footsteps: flat, semi-transparent blue boxes of the sole size (0.25 x 0.13 m);
+* planned footsteps: flat, semi-transparent blue boxes of the sole size (the model's sole
+  geoms by default: the robot spec's sole_size, 0.25 x 0.13 m for HRP-4, 0.20 x 0.13 m
+  for TALOS);
 * actual (landed) footsteps: orange outlines of the same size;
 * pushes: red arrows (``mjGEOM_ARROW``) along the force, the tip at the application
   point (a push given by body: where the force's line through the body's CoM first
@@ -27,7 +29,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import importlib
-import math
 import os
 import sys
 import warnings
@@ -47,7 +48,11 @@ import imageio_ffmpeg  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-SOLE_SIZE_M = (0.25, 0.13)  # sole box length x width (mjcf/hrp4.xml, class "sole")
+from hrp4_mjx import geometry  # noqa: E402
+from hrp4_mjx.robots import HRP4, RobotSpec  # noqa: E402
+
+# HRP-4's sole (length x width, m): kept for callers; the default is the model's own sole
+SOLE_SIZE_M = HRP4.sole_size
 PUSH_SCALE_M_PER_N = 0.01  # arrow length: 100 N -> 1 m (the report's 1/100 scaling)
 
 PLANNED_RGBA = (0.15, 0.45, 1.0, 0.45)
@@ -230,8 +235,17 @@ class _Overlay:
 
 
 def _yaw_mat(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return geometry.yaw_rotation(float(yaw), dim=3, xp=np)
+
+
+def model_sole_size(mj_model: mujoco.MjModel, spec: RobotSpec = HRP4) -> tuple:
+    """(length, width) m of the model's left sole box (the geom named `spec.left_sole`,
+    built from the robot spec's sole_size: every robot of robots.ROBOTS names it
+    "l_sole"); `spec.sole_size` if the model has no such box."""
+    g = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, spec.left_sole)
+    if g < 0 or mj_model.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
+        return tuple(spec.sole_size)
+    return (float(2 * mj_model.geom_size[g, 0]), float(2 * mj_model.geom_size[g, 1]))
 
 
 def _footstep_box(overlay: _Overlay, pose, size, rgba, z=0.0025, half_height=0.0015):
@@ -280,6 +294,7 @@ def _iter_frames(mj_model, qpos, *, planned_footsteps, actual_footsteps, pushes,
                  foot_size, push_scale, push_width, com_max_segments, shadows, reflections,
                  stats) -> Iterator[np.ndarray]:
     """Yields the rendered RGB images (H, W, 3) uint8 of ticks 0, k, 2k, ... (validated input)."""
+    foot_size = model_sole_size(mj_model) if foot_size is None else foot_size
     com_every = max(1, -(-qpos.shape[0] // max(1, com_max_segments)))
     data = mujoco.MjData(mj_model)
     cam = mujoco.MjvCamera()
@@ -348,7 +363,7 @@ def _prepare(mj_model, qpos, planned_footsteps, actual_footsteps, pushes, com_pa
 def render_frames(mj_model: mujoco.MjModel, qpos, *, planned_footsteps=None, actual_footsteps=None,
                   pushes: Sequence | None = None, com_path=None, frame_stride: int = 1,
                   width: int = 640, height: int = 480, track_body="base", azimuth: float = 140.0,
-                  elevation: float = -20.0, distance: float = 3.0, foot_size=SOLE_SIZE_M,
+                  elevation: float = -20.0, distance: float = 3.0, foot_size=None,
                   push_scale: float = PUSH_SCALE_M_PER_N, push_width: float = 0.02,
                   com_max_segments: int = 200, shadows: bool = True,
                   reflections: bool = True) -> np.ndarray:
@@ -375,7 +390,7 @@ def render_rollout(mj_model: mujoco.MjModel, qpos, out_path, *, planned_footstep
                    actual_footsteps=None, pushes: Sequence | None = None, com_path=None,
                    fps: float | None = None, frame_stride: int = 1, width: int = 640, height: int = 480,
                    track_body="base", azimuth: float = 140.0, elevation: float = -20.0,
-                   distance: float = 3.0, foot_size=SOLE_SIZE_M, push_scale: float = PUSH_SCALE_M_PER_N,
+                   distance: float = 3.0, foot_size=None, push_scale: float = PUSH_SCALE_M_PER_N,
                    push_width: float = 0.02, com_max_segments: int = 200, dt: float | None = None,
                    shadows: bool = True, reflections: bool = True, quality: float = 8.0) -> dict:
     """Renders a recorded rollout to an mp4 (H.264, yuv420p), headless.
@@ -401,7 +416,8 @@ def render_rollout(mj_model: mujoco.MjModel, qpos, out_path, *, planned_footstep
       width, height: image size in pixels (even, for yuv420p).
       track_body: body the camera's lookat follows (name or id).
       azimuth, elevation, distance: the free camera's fixed angles (deg) and distance (m).
-      foot_size: (length, width) m of the footstep boxes (the sole, 0.25 x 0.13).
+      foot_size: (length, width) m of the footstep boxes; None: the model's sole
+        (`model_sole_size`: the robot spec's sole_size).
       push_scale: arrow metres per newton (1/100: the report's scaling).
       push_width: arrow shaft radius (m).
       com_max_segments: at most this many segments in the CoM trail.
@@ -485,5 +501,5 @@ def count_frames(path) -> int:
         gen.close()
 
 
-__all__ = ["render_rollout", "render_frames", "count_frames", "make_renderer", "SOLE_SIZE_M",
-           "PUSH_SCALE_M_PER_N"]
+__all__ = ["render_rollout", "render_frames", "count_frames", "make_renderer", "model_sole_size",
+           "SOLE_SIZE_M", "PUSH_SCALE_M_PER_N"]

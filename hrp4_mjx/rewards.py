@@ -13,7 +13,8 @@ Kernel (eq. 13): Ker_v(e) = w_v exp(-(e / sigma_v)^2).
 
 Choices where the report is loose (each also stated at its function):
 * r_state: several termination reasons at once -> the largest penalty (the most
-  negative terminated_penalty * multiplier); a terminated step gets no alive bonus.
+  negative terminated_penalty * multiplier, multipliers from terminations.TERMINATIONS);
+  a terminated step gets no alive bonus.
 * r_swing (eq. 8): the report writes "+ w_a a'a / (dt_r + 1e-3)" but describes it as a
   penalty; it is applied with a minus sign.
 * r_cp (eq. 10): completing the plan pays checkpoint + end bonus (eq. 10's second case)
@@ -25,8 +26,8 @@ Choices where the report is loose (each also stated at its function):
   r_fs1 = -10.0, -9.3, -7.0 at |df| = 0, 0.2, 0.3 m (feet in contact: |df| >= ~0.2 m);
   r_fs2 = +10.0, +9.98, +9.6 at |df^r| = 0, 0.1, 0.2 m (0.2 m = the saturation): both
   shape weakly over the distances that occur.
-* Non-finite terms are set to 0 (a NaN/inf state ends the episode with penalty_fall via
-  `fell`; a NaN reward would poison the whole PPO batch).
+* Non-finite terms are set to 0 (a NaN/inf state ends the episode with penalty_fall, its
+  `nonfinite` reason; a NaN reward would poison the whole PPO batch).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from flax import struct
 
+from hrp4_mjx import terminations as terminations_lib
 from hrp4_mjx.env_config import EnvConfig
 
 REWARD_NAMES = ("state", "phase", "checkpoint", "com_vel", "footstep_close", "footstep_bonus",
@@ -45,12 +47,9 @@ class RewardInputs:
     """Everything the reward terms read, for one env after an agent step (vmap adds a
     leading (B,) axis to every field). Booleans may be bool or 0/1 arrays.
 
-    Termination reasons (all False = alive):
-      mpc_inaccurate: () bool, IS-MPC solution inaccurate.
-      mpc_max_iters: () bool, IS-MPC hit its iteration limit.
-      id_infeasible: () bool, inverse dynamics infeasible.
-      feet_collision: () bool, the feet collided.
-      fell: () bool, the robot fell or the state became non-finite.
+    Termination (all False = alive):
+      terminations: {name: () bool} for every name of terminations.REASONS: the reasons
+        that end the episode this step (terminations.terminal_reasons).
 
     Gait phase (r_phase, eq. 8-9):
       single_support: () bool, True in single support (swing), False in double support.
@@ -80,11 +79,7 @@ class RewardInputs:
         cfg.use_ang_mom_reward is off.
     """
 
-    mpc_inaccurate: jnp.ndarray
-    mpc_max_iters: jnp.ndarray
-    id_infeasible: jnp.ndarray
-    feet_collision: jnp.ndarray
-    fell: jnp.ndarray
+    terminations: dict
     single_support: jnp.ndarray
     com_height: jnp.ndarray
     com_height_ref: jnp.ndarray
@@ -119,24 +114,15 @@ def _sq_norm_xy(v):
     return jnp.sum(v * v, axis=-1)
 
 
-def terminated(inputs: RewardInputs):
-    """() bool: any termination reason holds."""
-    return (_bool(inputs.mpc_inaccurate) | _bool(inputs.mpc_max_iters) | _bool(inputs.id_infeasible)
-            | _bool(inputs.feet_collision) | _bool(inputs.fell))
-
-
-def state_reward(cfg: EnvConfig, mpc_inaccurate, mpc_max_iters, id_infeasible, feet_collision, fell):
+def state_reward(cfg: EnvConfig, terminations: dict):
     """r_state (eq. 7), (): alive_bonus if no reason holds, else terminated_penalty x the
-    reason's multiplier. Several reasons at once -> the largest penalty (the minimum of
-    terminated_penalty * multiplier, i.e. the largest multiplier for a negative penalty):
-    the worst failure is what the step is charged for, and penalties never add up past
-    the floor. `fell` (fall / non-finite state) is not in eq. 7; it uses penalty_fall."""
-    flags = jnp.stack([_bool(mpc_inaccurate), _bool(mpc_max_iters), _bool(id_infeasible),
-                       _bool(feet_collision), _bool(fell)])
-    penalties = cfg.terminated_penalty * jnp.array(
-        [cfg.penalty_mpc_inaccurate, cfg.penalty_mpc_max_iters, cfg.penalty_id_infeasible,
-         cfg.penalty_feet_collision, cfg.penalty_fall], jnp.float32)
-    worst = jnp.min(jnp.where(flags, penalties, jnp.inf))
+    reason's multiplier (terminations.TERMINATIONS). Several reasons at once -> the
+    largest penalty (the minimum of terminated_penalty * multiplier, i.e. the largest
+    multiplier for a negative penalty): the worst failure is what the step is charged
+    for, and penalties never add up past the floor. A fall or a non-finite state is not
+    in eq. 7; both use penalty_fall."""
+    flags = jnp.stack([_bool(terminations[t.name]) for t in terminations_lib.TERMINATIONS])
+    worst = jnp.min(jnp.where(flags, terminations_lib.penalties(cfg), jnp.inf))
     return jnp.where(jnp.any(flags), worst, _f32(cfg.alive_bonus))
 
 
@@ -225,8 +211,7 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
     """
     zero = jnp.zeros((), jnp.float32)
     terms = {
-        "state": state_reward(cfg, inputs.mpc_inaccurate, inputs.mpc_max_iters, inputs.id_infeasible,
-                              inputs.feet_collision, inputs.fell),
+        "state": state_reward(cfg, inputs.terminations),
         "phase": phase_reward(cfg, inputs.single_support, inputs.com_height, inputs.com_height_ref,
                               inputs.action, inputs.remaining_swing),
         "checkpoint": checkpoint_reward(cfg, inputs.reached_new_step, inputs.step_index,
@@ -243,6 +228,6 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
     return terms
 
 
-__all__ = ["REWARD_NAMES", "RewardInputs", "kernel", "terminated", "state_reward", "swing_reward",
+__all__ = ["REWARD_NAMES", "RewardInputs", "kernel", "state_reward", "swing_reward",
            "double_support_reward", "phase_reward", "checkpoint_reward", "com_vel_reward",
            "footstep_close_reward", "footstep_bonus_reward", "ang_mom_reward", "compute_rewards"]

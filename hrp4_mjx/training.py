@@ -1,4 +1,5 @@
-"""Training: brax PPO on the HRP-4 environment, with a run folder that survives interruptions.
+"""Training: brax PPO on the footstep environment (env.FootstepEnv), in a run folder that
+survives interruptions.
 
 `train(TrainConfig, out_dir)`:
   out_dir/config.json          resolved TrainConfig + EnvConfig (what was trained)
@@ -290,7 +291,7 @@ def last_training_level(run_dir: str) -> int | None:
 
 def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     """Trains; returns (make_policy, params, summary dict)."""
-    from hrp4_mjx.env import HRP4Env
+    from hrp4_mjx.env import FootstepEnv
 
     cfg = cfg.resolved()
     cfg.check_batch(jax.local_device_count())
@@ -317,7 +318,7 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     if remaining <= 0:
         raise ValueError(f"--resume: the checkpoint is at step {offset} >= "
                          f"num_timesteps = {cfg.num_timesteps}")
-    env = eval_env = HRP4Env(env_cfg)
+    env = eval_env = FootstepEnv(env_cfg)
     resumed_level = None
     if resume and env_cfg.curriculum:
         resumed_level = last_training_level(run_dir)
@@ -328,8 +329,9 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
             resumed_level = min(max(resumed_level, 0), env_cfg.max_level)
             # same robot, controller and plan pool (so the same nominal L_des, whose
             # rollouts are not redone): only the curriculum's starting level differs
-            env = HRP4Env(dataclasses.replace(env_cfg, start_level=resumed_level), controller=eval_env.ctrl,
-                          desired_angular_momentum=eval_env._l_des)
+            env = FootstepEnv(dataclasses.replace(env_cfg, start_level=resumed_level),
+                              controller=eval_env.ctrl,
+                              desired_angular_momentum=eval_env.desired_angular_momentum)
     logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress, max_train_s=cfg.max_train_s)
     ckpt_root = os.path.join(run_dir, "checkpoints")
     newest = {}
@@ -440,9 +442,9 @@ def load_networks(run_dir: str):
     with open(os.path.join(run_dir, "config.json")) as f:
         saved = json.load(f)
     env_cfg = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["env"].items()})
-    from hrp4_mjx.env import HRP4Env
+    from hrp4_mjx.env import FootstepEnv
 
-    env = HRP4Env.sizes_only(env_cfg)
+    env = FootstepEnv.sizes_only(env_cfg)
     preprocess = running_statistics.normalize if saved["train"]["normalize_observations"] else (
         lambda x, y: x)
     networks = network_factory(env_cfg)(env["observation_size"], env["action_size"],

@@ -3,7 +3,8 @@
 Criteria (physical, checked every tick on the measured state):
   fell       the state went non-finite, or the CoM dropped more than `FALL_COM_DROP_M`
              below the LIP height h, or the torso tilted more than `FALL_TILT_RAD` from
-             vertical (a humanoid that far gone does not recover).
+             vertical (a humanoid that far gone does not recover): terminations.fallen /
+             nonfinite_ticks, the same tests that end an RL episode.
   completed  did not fall, walked every footstep (reached the plan's end tick) and then
              stood still in the final double support for `settle_ticks`: final CoM
              horizontal speed below `STILL_SPEED_MPS` and both soles on the floor; and the
@@ -23,9 +24,8 @@ import numpy as np
 from hrp4_mjx import controller as ctl
 from hrp4_mjx import disturbances
 from hrp4_mjx import plan as plan_lib
+from hrp4_mjx.terminations import FALL_COM_DROP_M, FALL_TILT_RAD, fallen, nonfinite_ticks
 
-FALL_COM_DROP_M = 0.15
-FALL_TILT_RAD = 0.5
 STILL_SPEED_MPS = 0.05
 SOLE_ON_FLOOR_M = 0.01
 
@@ -150,9 +150,7 @@ def run_walk(ctrl: ctl.Controller, opts: WalkOptions, progress=None) -> dict:
 
     cfg = ctrl.cfg
     com = rec["com_pos"]
-    nonfinite = ~rec["finite"] | ~np.all(np.isfinite(com), axis=-1)
-    fell_tick = (nonfinite | (com[..., 2] < cfg.h - FALL_COM_DROP_M)
-                 | (rec["torso_tilt"] > FALL_TILT_RAD))
+    fell_tick = nonfinite_ticks(rec["finite"], com) | fallen(com[..., 2], rec["torso_tilt"], cfg.h)
     fell = fell_tick.any(axis=1)
     mpc_ok = np.all(rec["mpc_converged"], axis=1)
     final_speed = np.linalg.norm(rec["com_vel"][:, -1, :2], axis=-1)

@@ -44,10 +44,10 @@ def reference_observations(out: str, scenario: str, steps: int, episodes: int = 
     import numpy as np
 
     from hrp4_mjx import evaluate
-    from hrp4_mjx.env import HRP4Env
+    from hrp4_mjx.env import FootstepEnv
 
     agent = evaluate.load_agent(out, deterministic=True)
-    env = HRP4Env(evaluate.scenario_env_config(agent, scenario))
+    env = FootstepEnv(evaluate.scenario_env_config(agent, scenario))
     reset, advance = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.advance))
     act = jax.jit(agent.act)
     state = reset(evaluate.episode_keys(seed, episodes))

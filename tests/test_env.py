@@ -1,4 +1,4 @@
-"""The RL environment (env.py), jitted on the CPU.
+"""The RL environment (env.py and its stages), jitted on the CPU.
 
 Compiles are the cost here (~40 s each on 2 cores): one single-env step and one batched
 step are compiled once per module and shared.
@@ -11,11 +11,15 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from hrp4_mjx import disturbances
-from hrp4_mjx.env import REASONS, HRP4Env, terminal_reasons, wrap_for_training
+from hrp4_mjx import disturbances, rewards, terminations
+from hrp4_mjx.env import METRIC_NAMES, FootstepEnv, wrap_for_training
 from hrp4_mjx.env_config import make_env_config
+from hrp4_mjx.env_state import EnvState, ForcedDisturbance
+from hrp4_mjx.observation import OBS_LAYOUT, observation_layout
 from hrp4_mjx.robot import SCENE_XML, load_robot
+from hrp4_mjx.terminations import REASONS, TERMINATIONS, terminal_reasons
 
+HRP4Env = FootstepEnv  # the tests below predate the rename
 BATCH = 3
 
 
@@ -49,6 +53,11 @@ def test_reset_and_step_shapes_and_finite(env, batched):
         assert value.shape == (BATCH,), name
         assert np.all(np.isfinite(value)), name
     assert "reward/state" in state.metrics and "termination/fall" in state.metrics
+    assert set(state.metrics) == set(METRIC_NAMES)
+    # the env's state is typed (pipeline_state); brax's info holds only brax's and the
+    # wrappers' entries
+    assert isinstance(state.pipeline_state, EnvState)
+    assert set(state.info) == {"truncation", "steps", "episode_done", "episode_metrics"}
 
 
 def test_same_key_same_trajectory(single):
@@ -87,7 +96,7 @@ def test_zero_action_straight_completes_with_end_bonus(env, single):
     expected = (c.first_step_ticks + 16 * (c.ss_ticks + c.ds_ticks)) / env.cfg.ticks_per_step
     assert expected <= steps <= expected + 2
     # after the reset the curriculum kept its experience (+2 for a completed plan)
-    assert int(state.info["curriculum"].experience) == env.cfg.experience_completed
+    assert int(state.pipeline_state.curriculum.experience) == env.cfg.experience_completed
     assert total > 0
 
 
@@ -96,9 +105,9 @@ def test_nan_in_one_env_is_contained(env, batched):
     state = reset(jax.random.split(jax.random.PRNGKey(3), BATCH))
     state = step(state, jnp.zeros((BATCH, 3)))
     clean = step(state, jnp.zeros((BATCH, 3)))
-    data = state.pipeline_state.data
+    walker = state.pipeline_state.walker
     poisoned = state.replace(pipeline_state=state.pipeline_state.replace(
-        data=data.replace(qvel=data.qvel.at[1, 7].set(jnp.nan))))
+        walker=walker.replace(data=walker.data.replace(qvel=walker.data.qvel.at[1, 7].set(jnp.nan)))))
     out = step(poisoned, jnp.zeros((BATCH, 3)))
     assert np.asarray(out.done).tolist() == [0.0, 1.0, 0.0]
     assert float(out.metrics["termination/nonfinite"][1]) == 1.0
@@ -106,7 +115,7 @@ def test_nan_in_one_env_is_contained(env, batched):
     # the poisoned env restarted from a fresh, finite episode
     leaves = jax.tree_util.tree_leaves(out.pipeline_state)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves if jnp.issubdtype(x.dtype, jnp.floating))
-    assert int(out.pipeline_state.controller.tick[1]) == 0
+    assert int(out.pipeline_state.walker.controller.tick[1]) == 0
     assert np.all(np.isfinite(out.obs)) and np.all(np.isfinite(out.reward))
     # the other envs are untouched
     for b in (0, 2):
@@ -211,7 +220,9 @@ def test_approach4_observation_carries_angular_momentum(tmp_path):
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     state = jax.jit(env.step)(state, jnp.zeros(3))
     obs = np.asarray(state.obs)
-    np.testing.assert_allclose(obs[30:33], table[0, 10], atol=1e-5)  # L_des at tick 10
+    layout = env.layout
+    assert layout == observation_layout(cfg) and layout["ang_mom_des"] == slice(30, 33)
+    np.testing.assert_allclose(layout.get(obs, "ang_mom_des"), table[0, 10], atol=1e-5)  # L_des at tick 10
     assert np.all(np.isfinite(obs))
 
 
@@ -226,3 +237,99 @@ def test_controller_knows_the_slope_unless_blind(env):
     blind = HRP4Env(make_env_config("approach3", disturbances=False, id_knows_slope=False))
     got = ctl.known_gravity(blind.ctrl, 0.05, -0.02, blind.cfg.id_knows_slope)
     np.testing.assert_array_equal(np.asarray(got), ctl.model_gravity(blind.ctrl))
+
+
+def test_observation_layout_names_every_entry():
+    """Eq. (5)'s blocks by name, contiguous, 27 entries; approach 4 appends L, L_des;
+    frame stacking puts the newest frame last."""
+    assert OBS_LAYOUT.frame_size == OBS_LAYOUT.size == 27
+    assert OBS_LAYOUT["support"] == slice(0, 2) and OBS_LAYOUT["swing_remaining"] == slice(2, 3)
+    assert OBS_LAYOUT["com_vel"] == slice(6, 9) and OBS_LAYOUT["vref"] == slice(12, 15)
+    covered = sorted(i for name in OBS_LAYOUT.names for i in range(27)[OBS_LAYOUT[name]])
+    assert covered == list(range(27))
+    stacked = observation_layout(make_env_config("approach4_L", frame_stack=3))
+    assert (stacked.frame_size, stacked.size) == (33, 99)
+    assert stacked["ang_mom"] == slice(93, 96) and stacked.slice("ang_mom", 0) == slice(27, 30)
+    assert FootstepEnv.sizes_only(make_env_config("approach4_L", frame_stack=3))["observation_size"] == 99
+    with pytest.raises(KeyError, match="nope"):
+        OBS_LAYOUT["nope"]
+
+
+def test_observation_blocks_read_what_they_say(env, single):
+    """Walking the straight plan: the support one-hot is one-hot, the reference velocity
+    is the plan's, the next footstep lies ahead of the support foot."""
+    reset, step = single
+    state = reset(jax.random.PRNGKey(0))
+    for _ in range(20):
+        state = step(state, jnp.zeros(3))
+    obs = np.asarray(state.obs)
+    assert sorted(OBS_LAYOUT.get(obs, "support").tolist()) == [0.0, 1.0]
+    from hrp4_mjx.plan import NAMED_PLANS
+
+    np.testing.assert_allclose(OBS_LAYOUT.get(obs, "vref"), NAMED_PLANS["straight"][1], atol=1e-6)
+    assert OBS_LAYOUT.get(obs, "next_footstep")[0] > 0.0
+    np.testing.assert_array_equal(OBS_LAYOUT.get(obs, "next_footstep"),
+                                  OBS_LAYOUT.get(obs, "next_footstep_nominal"))
+
+
+def test_one_termination_table():
+    """Every reason has one row: the metrics, the reward's penalties and the evaluation
+    all follow it; "terminated" is their disjunction."""
+    cfg = make_env_config()
+    assert REASONS == tuple(t.name for t in TERMINATIONS)
+    assert [k for k in METRIC_NAMES if k.startswith("termination/")] == [f"termination/{r}" for r in REASONS]
+    np.testing.assert_allclose(np.asarray(terminations.penalties(cfg)),
+                               [cfg.terminated_penalty * getattr(cfg, t.penalty_field) for t in TERMINATIONS])
+    for t in TERMINATIONS:
+        inputs = {r: jnp.asarray(r == t.name) for r in REASONS}
+        assert bool(terminations.terminated(inputs))
+        assert float(rewards.state_reward(cfg, inputs)) == pytest.approx(
+            cfg.terminated_penalty * getattr(cfg, t.penalty_field))
+    assert not bool(terminations.terminated({r: jnp.asarray(False) for r in REASONS}))
+
+
+def test_fall_test_is_shared_with_the_walk():
+    from hrp4_mjx import walk
+
+    assert walk.fallen is terminations.fallen and walk.FALL_TILT_RAD == terminations.FALL_TILT_RAD
+    com_z = np.array([0.70, 0.60, 0.70])
+    tilt = np.array([0.1, 0.1, 0.6])
+    np.testing.assert_array_equal(terminations.fallen(com_z, tilt, 0.762), [False, True, True])
+    traced = terminations.fallen(jnp.asarray(com_z), jnp.asarray(tilt), 0.762)
+    np.testing.assert_array_equal(np.asarray(traced), [False, True, True])
+
+
+def test_forced_push_is_an_argument_of_the_step():
+    """A ForcedDisturbance handed to step starts that push (the metrics count it, the
+    robot is knocked over by a big one); no forced push leaves the step as it was."""
+    env = FootstepEnv(make_env_config("approach3", eval_plan="straight", push_probability=0.0,
+                                      curriculum=False, fixed_slope_x=0.0, fixed_slope_y=0.0))
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(0))
+    forced = ForcedDisturbance(push=jnp.asarray(True), push_body=jnp.asarray(env.push_bodies[0], jnp.int32),
+                               push_force=jnp.array([0.0, 400.0, 0.0]), push_offset=jnp.zeros(3))
+    quiet = forced.replace(push=jnp.asarray(False))
+    pushed = step(state, jnp.zeros(3), forced)
+    unpushed = step(state, jnp.zeros(3), quiet)
+    plain = step(state, jnp.zeros(3))
+    assert float(pushed.metrics["pushes"]) == 1.0 and float(unpushed.metrics["pushes"]) == 0.0
+    np.testing.assert_array_equal(np.asarray(unpushed.obs), np.asarray(plain.obs))
+    assert not np.array_equal(np.asarray(pushed.obs), np.asarray(plain.obs))
+    # the push is over after push_ticks: nothing left in the state
+    assert int(pushed.pipeline_state.disturbance.push_ticks_left) == 0
+
+
+def test_forced_slope_at_reset():
+    env = FootstepEnv(make_env_config("approach3", disturbances=False))
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0), jnp.array([0.01, -0.02]))
+    np.testing.assert_allclose(np.asarray(state.pipeline_state.disturbance.slope), [0.01, -0.02])
+    np.testing.assert_array_equal(np.asarray(jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state.disturbance.slope),
+                                  [0.0, 0.0])
+
+
+def test_deprecated_alias():
+    import hrp4_mjx.env as env_module
+
+    with pytest.warns(DeprecationWarning, match="FootstepEnv"):
+        alias = env_module.HRP4Env
+    assert alias is FootstepEnv

@@ -10,6 +10,7 @@ import pytest
 from eval import plots
 from hrp4_mjx import evaluate
 from hrp4_mjx.env_config import make_env_config
+from hrp4_mjx.observation import OBS_LAYOUT
 
 STEPS = 24  # agent steps per episode (2.4 s): short episodes end by max_agent_steps
 
@@ -50,7 +51,7 @@ def _forward_agent(value=0.25):
         return jnp.zeros(obs.shape[:-1] + (3,)).at[..., 0].set(value)
 
     def gate_prob(obs):  # a p(act) that varies along the walk: the swing phase left
-        return 0.1 + 0.8 * obs[..., 2]
+        return 0.1 + 0.8 * OBS_LAYOUT.get(obs, "swing_remaining")[..., 0]
     return evaluate.Agent(name="forward", env_cfg=base.env_cfg, act=act, gate_prob=gate_prob)
 
 

@@ -168,7 +168,8 @@ def _run(*args):
 
 @pytest.mark.parametrize("args, needle", [
     (("oracle", "--scenario", "sim9"), "sim9"),
-    (("oracle", "--scenario", "sim1", "--candidates", "0"), "SearchConfig.candidates = 0: must be an int >= 1"),
+    (("oracle", "--scenario", "sim1", "--candidates", "0"),
+     "SearchConfig.candidates = 0: must be an int >= 1"),
     (("oracle", "--scenario", "sim1", "--rounds", "-1"), "SearchConfig.rounds = -1: must be an int >= 1"),
     (("oracle", "--scenario", "sim1", "--batch", "0"), "SearchConfig.batch = 0: must be an int >= 1"),
     (("oracle", "--scenario", "sim1", "--strategy", "greedy"), "greedy"),

@@ -158,3 +158,14 @@ def test_overlay_respects_maxgeom(model, qpos):
     for _ in range(free + 4):
         overlay.connector(mujoco.mjtGeom.mjGEOM_ARROW, 0.02, np.zeros(3), np.ones(3), (1, 0, 0, 1))
     assert scene.ngeom == scene.maxgeom and overlay.dropped == 4
+
+
+def test_footstep_size_defaults_to_the_models_sole(model):
+    """The default footstep box is the model's own sole (the robot spec's sole_size), so a
+    TALOS rollout is not drawn with HRP-4's feet."""
+    assert render.model_sole_size(model) == pytest.approx(robot_spec("hrp4").sole_size)
+    assert render.SOLE_SIZE_M == robot_spec("hrp4").sole_size
+    spec = mujoco.MjSpec.from_string(
+        "<mujoco><worldbody><body><freejoint/><geom name='l_sole' type='box' size='0.1 0.065 0.025'/>"
+        "</body></worldbody></mujoco>")
+    assert render.model_sole_size(spec.compile()) == pytest.approx(robot_spec("talos").sole_size)

@@ -10,6 +10,7 @@ import pytest
 
 from hrp4_mjx.env_config import make_env_config
 from hrp4_mjx.rewards import REWARD_NAMES, RewardInputs, compute_rewards
+from hrp4_mjx.terminations import REASONS
 
 CFG = make_env_config()
 CFG_L = make_env_config("approach4_L")
@@ -18,10 +19,11 @@ CFG_NO_BONUS = make_env_config(use_footstep_bonus=False)
 
 def make_inputs(**kw):
     """Alive, double support, no action, perfect tracking, next footstep 0.2 m to the side
-    and undisplaced, unless overridden."""
+    and undisplaced, unless overridden; a termination reason (terminations.REASONS) by
+    name, e.g. fall=True."""
+    reasons = {r: jnp.asarray(bool(kw.pop(r, False))) for r in REASONS}
     base = dict(
-        mpc_inaccurate=False, mpc_max_iters=False, id_infeasible=False, feet_collision=False,
-        fell=False, single_support=False, com_height=0.72, com_height_ref=0.72,
+        single_support=False, com_height=0.72, com_height_ref=0.72,
         action=[0.0, 0.0, 0.0], remaining_swing=0.5, reached_new_step=False, step_index=1,
         plan_completed=False, com_vel=[0.1, 0.0], com_vel_ref=[0.1, 0.0],
         next_footstep=[0.0, 0.2], next_footstep_orig=[0.0, 0.2], ang_mom=[0.0, 0.0],
@@ -35,7 +37,7 @@ def make_inputs(**kw):
             out[k] = jnp.asarray(v, jnp.int32)
         else:
             out[k] = jnp.asarray(v, jnp.float32)
-    return RewardInputs(**out)
+    return RewardInputs(terminations=reasons, **out)
 
 
 rewards = jax.jit(compute_rewards, static_argnums=0)
@@ -67,7 +69,7 @@ def test_keys_and_baseline_total():
 
 @pytest.mark.parametrize("reason, mult", [("mpc_inaccurate", 1.0), ("mpc_max_iters", 0.5),
                                           ("id_infeasible", 3.0), ("feet_collision", 5.0),
-                                          ("fell", 1.0)])
+                                          ("fall", 1.0), ("nonfinite", 1.0)])
 def test_state_each_reason(reason, mult):
     assert r(**{reason: True})["state"] == pytest.approx(-300.0 * mult)
 
@@ -75,9 +77,8 @@ def test_state_each_reason(reason, mult):
 def test_state_precedence_takes_largest_penalty():
     assert r(mpc_max_iters=True, mpc_inaccurate=True)["state"] == pytest.approx(-300.0)
     assert r(mpc_max_iters=True, id_infeasible=True)["state"] == pytest.approx(-900.0)
-    assert r(id_infeasible=True, feet_collision=True, fell=True)["state"] == pytest.approx(-1500.0)
-    every = dict(mpc_inaccurate=True, mpc_max_iters=True, id_infeasible=True, feet_collision=True,
-                 fell=True)
+    assert r(id_infeasible=True, feet_collision=True, fall=True)["state"] == pytest.approx(-1500.0)
+    every = {reason: True for reason in REASONS}
     assert r(**every)["state"] == pytest.approx(-1500.0)
     # a custom config where the order of the multipliers differs
     cfg = make_env_config(penalty_mpc_max_iters=7.0)
@@ -194,13 +195,13 @@ def test_floor():
     assert raw < -1500.0
     assert out["total"] == -1500.0
     cfg = make_env_config(reward_floor=-100.0)
-    assert r(cfg, fell=True)["total"] == -100.0
+    assert r(cfg, fall=True)["total"] == -100.0
     # above the floor: unchanged
     assert r(cfg)["total"] == pytest.approx(3.0 + VEL_0 + FS1_02 + FS2_0, rel=1e-5)
 
 
 def test_terminated_step_with_nan_state_is_finite():
-    out = r(fell=True, com_height=float("nan"), single_support=True, com_vel=[float("nan"), 0.0],
+    out = r(nonfinite=True, com_height=float("nan"), single_support=True, com_vel=[float("nan"), 0.0],
             next_footstep=[float("inf"), 0.0])
     assert all(np.isfinite(v) for v in out.values())
     assert out["state"] == -300.0
