@@ -267,9 +267,9 @@ def scenario_outputs(agent, scenario, episodes, out, seed=0, residual_gate=False
     title = f"{scenario}, {agent.name}, episode 0 ({'success' if res['success'][0] else 'failed'})"
     plots.plot_scenario_footsteps(os.path.join(out, "footsteps.png"), res, 0, title=title,
                                   sole_size=res["env"].ctrl.robot.sole_size)
-    dt_step = res["env"].cfg.ticks_per_step * res["env"].ctrl.cfg.dt_s
+    dt_step = res["env"].cfg.action.ticks_per_step * res["env"].ctrl.cfg.dt_s
     plots.plot_time_series(os.path.join(out, "time_series.png"), res, 0, dt_step=dt_step,
-                           threshold=res["env"].cfg.residual_threshold, title=title)
+                           threshold=res["env"].cfg.residual.residual_threshold, title=title)
     return metrics, res
 
 
@@ -405,7 +405,7 @@ def cmd_render(args) -> int:
     info = render.render_rollout(env.ctrl.robot.mj_model, np.asarray(qpos), args.out,
                                  planned_footsteps=res["nominal_pose"][0][:n],
                                  actual_footsteps=res["plan_pose"][0][:n],
-                                 pushes=pushes_from_trace(tr, 0, env.cfg.ticks_per_step),
+                                 pushes=pushes_from_trace(tr, 0, env.cfg.action.ticks_per_step),
                                  com_path=np.asarray(com), frame_stride=args.stride,
                                  width=args.width, height=args.height,
                                  foot_size=env.ctrl.robot.sole_size)
@@ -627,7 +627,7 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             p.add_argument("--forces", type=_float_grid, default="0:1000:50",
                            help="N >= 0, a,b,c or start:stop:step (inclusive), per direction; "
-                                "one push of EnvConfig.push_ticks ticks")
+                                "one push of EnvConfig.disturbance.push_ticks ticks")
             p.add_argument("--directions", type=_int_at_least(1), default=8,
                            help="horizontal push directions, evenly spaced")
             p.add_argument("--push-step", type=_int_at_least(0), default=40, help="agent step of the push")

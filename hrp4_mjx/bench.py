@@ -149,12 +149,12 @@ def run_env_bench(batch_sizes, agent_steps: int, approach: str = "approach3", lo
             return jax.lax.scan(body, (state, key), None, length=agent_steps)
         env_s = _time(jax.jit(run), state, jax.random.PRNGKey(1))
         walkers = _batched(ctl.init_walker(ctrl, plan), batch)
-        ticks = agent_steps * cfg.ticks_per_step
+        ticks = agent_steps * cfg.action.ticks_per_step
         loop = jax.jit(jax.vmap(lambda s, ticks=ticks: ctl.rollout(ctrl, s, ticks)[0]))
         loop_s = _time(loop, walkers)
         row = {
             "num_envs": batch,
-            "ticks_per_agent_step": cfg.ticks_per_step,
+            "ticks_per_agent_step": cfg.action.ticks_per_step,
             "agent_steps_per_s": batch * agent_steps / env_s,
             "env_control_ticks_per_s": batch * ticks / env_s,
             "bare_controller_ticks_per_s": batch * ticks / loop_s,

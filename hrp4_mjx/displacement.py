@@ -32,7 +32,7 @@ current plan. Semantics, in the order they are applied by :func:`displace_plan`:
    displacements); a per-axis clip is also the seed implementation's "maximum
    displacement of each footstep". Footsteps that are not touched this call are not
    re-clipped (so the rounding of a past footstep is never changed).
-8. **Anti-collision (Sim 5, only if ``cfg.anti_collision``)**: after saturation, the
+8. **Anti-collision (Sim 5, only if ``cfg.action.anti_collision``)**: after saturation, the
    first displaced footstep ``k`` (the one the swing foot is going to, or will go to
    next) must not lie strictly inside the box ``|x_rel| < collision_box_x,
    |y_rel| < collision_box_y`` around footstep ``k - 1`` (the support footstep of the
@@ -106,13 +106,13 @@ def map_xi(raw, cfg: EnvConfig):
 
     Args:
       raw: () or (...) float policy output.
-      cfg: EnvConfig (xi_min, xi_max).
+      cfg: EnvConfig (cfg.action.xi_min, xi_max).
 
     Returns:
       float32 xi of raw's shape, in [xi_min, xi_max].
     """
     u = 0.5 * (jnp.clip(jnp.asarray(raw, jnp.float32), -1.0, 1.0) + 1.0)
-    return (cfg.xi_min + (cfg.xi_max - cfg.xi_min) * u).astype(jnp.float32)
+    return (cfg.action.xi_min + (cfg.action.xi_max - cfg.action.xi_min) * u).astype(jnp.float32)
 
 
 def _rot(yaw, v):
@@ -134,7 +134,8 @@ def displace_plan(plan: Plan, nominal: Plan, timing: StepTiming, delta, xi, gate
       delta: (3,) raw action [dx m, dy m, dtheta rad] in the support-foot frame.
       xi: () geometric scaling factor in [0, 1] (not clipped here; use :func:`map_xi`).
       gate: () hybrid-policy gate in {0, 1} (bool or number; 1 for non-gated policies).
-      cfg: static EnvConfig (action_bound, saturation_*, anti_collision, collision_box_*).
+      cfg: static EnvConfig (its action sub-config: action_bound, saturation_*,
+        anti_collision, collision_box_*).
 
     Returns:
       (Plan, DisplacementInfo). The Plan differs from ``plan`` only in ``pose`` rows
@@ -147,7 +148,7 @@ def displace_plan(plan: Plan, nominal: Plan, timing: StepTiming, delta, xi, gate
     first = first_displaced_index(timing)
 
     # 1-3: clip, gate, phase scaling.
-    d = jnp.clip(jnp.asarray(delta, jnp.float32), -cfg.action_bound, cfg.action_bound)
+    d = jnp.clip(jnp.asarray(delta, jnp.float32), -cfg.action.action_bound, cfg.action.action_bound)
     phase = jnp.where(timing.single_support, timing.swing_remaining, 1.0)
     d = d * (jnp.asarray(gate, jnp.float32) * phase)
 
@@ -168,7 +169,8 @@ def displace_plan(plan: Plan, nominal: Plan, timing: StepTiming, delta, xi, gate
     # 7: cumulative saturation about the nominal poses (world x, y; yaw). Rows are only
     # rewritten where the clip is active, so an unclipped row keeps plan + disp exactly
     # (gate 0 returns the plan bit-for-bit).
-    limit = jnp.array([cfg.saturation_xy, cfg.saturation_xy, cfg.saturation_yaw], jnp.float32)
+    ac = cfg.action
+    limit = jnp.array([ac.saturation_xy, ac.saturation_xy, ac.saturation_yaw], jnp.float32)
     cum = new - nominal.pose
     cum_clipped = jnp.clip(cum, -limit, limit)
     clip_active = moved[:, None] & (cum != cum_clipped)
@@ -179,12 +181,12 @@ def displace_plan(plan: Plan, nominal: Plan, timing: StepTiming, delta, xi, gate
     k = jnp.minimum(first, s - 1)
     has_first = first < n
     projected = jnp.bool_(False)
-    if cfg.anti_collision:  # static config flag
+    if ac.anti_collision:  # static config flag
         anchor = new[k - 1]  # k >= 1 always; footstep k - 1 is never moved by this call
         rel = _rot(-anchor[2], new[k, :2] - anchor[:2])
-        inside = (jnp.abs(rel[0]) < cfg.collision_box_x) & (jnp.abs(rel[1]) < cfg.collision_box_y)
+        inside = (jnp.abs(rel[0]) < ac.collision_box_x) & (jnp.abs(rel[1]) < ac.collision_box_y)
         projected = has_first & inside
-        side = jnp.where(plan.support_left[k], cfg.collision_box_y, -cfg.collision_box_y)
+        side = jnp.where(plan.support_left[k], ac.collision_box_y, -ac.collision_box_y)
         xy_proj = anchor[:2] + _rot(anchor[2], jnp.stack([rel[0], side]))
         new = new.at[k, :2].set(jnp.where(projected, xy_proj, new[k, :2]))
 

@@ -129,10 +129,10 @@ def make_env_spec(cfg: EnvConfig | None = None, controller: ctl.Controller | Non
     robot, ccfg = ctrl.robot, ctrl.cfg
     # the anti-collision box from the robot's sole where not given
     sole_length, sole_width = robot.sole_size
-    cfg = dataclasses.replace(cfg, collision_box_x=cfg.collision_box_x or sole_length,
-                              collision_box_y=cfg.collision_box_y or round(sole_width + 0.04, 6))
+    cfg = cfg.replace(collision_box_x=cfg.action.collision_box_x or sole_length,
+                      collision_box_y=cfg.action.collision_box_y or round(sole_width + 0.04, 6))
     # evaluation: one plan (which may be a validation plan); training: the pool
-    pool = (cfg.eval_plan,) if cfg.eval_plan else curriculum.plan_pool(cfg)
+    pool = (cfg.evaluation.eval_plan,) if cfg.evaluation.eval_plan else curriculum.plan_pool(cfg)
     vrefs, lengths = [], []
     for name in pool:
         rows = np.asarray(plan_lib.NAMED_PLANS[name], np.float32)
@@ -140,17 +140,17 @@ def make_env_spec(cfg: EnvConfig | None = None, controller: ctl.Controller | Non
         vrefs.append(np.concatenate([rows, pad]))
         lengths.append(len(rows))
     l_des = None
-    if cfg.angular_momentum_obs or cfg.use_ang_mom_reward:
+    if cfg.observation.angular_momentum_obs or cfg.reward.use_ang_mom_reward:
         if desired_angular_momentum is None:
             desired_angular_momentum = nominal_angular_momentum(ctrl, pool)
         l_des = jnp.asarray(desired_angular_momentum, jnp.float32)
     return EnvSpec(
         cfg=cfg, ctrl=ctrl, layout=observation_layout(cfg), pool=pool,
         pool_vrefs=jnp.asarray(np.stack(vrefs)), pool_lengths=jnp.asarray(lengths, jnp.int32),
-        residual_params=residual.make_residual_params(ccfg, gain=cfg.residual_gain,
-                                                      threshold=cfg.residual_threshold,
-                                                      window=cfg.residual_window),
-        init_walker=ctl.init_walker(ctrl, ctl.build_plan(ctrl, cfg.default_plan)),
+        residual_params=residual.make_residual_params(ccfg, gain=cfg.residual.residual_gain,
+                                                      threshold=cfg.residual.residual_threshold,
+                                                      window=cfg.residual.residual_window),
+        init_walker=ctl.init_walker(ctrl, ctl.build_plan(ctrl, cfg.levels.default_plan)),
         push_bodies=np.array([robot.torso_body, robot.base_body,
                               int(robot.mj_model.site_bodyid[robot.left_sole_site]),
                               int(robot.mj_model.site_bodyid[robot.right_sole_site])]),
@@ -181,7 +181,7 @@ def sample_episode(spec: EnvSpec, key, level, slope=None):
     `slope`, an evaluation's, replace it; the draws are made all the same)."""
     cfg, ccfg, robot = spec.cfg, spec.ctrl.cfg, spec.ctrl.robot
     k_plan, k_tx, k_ty = jax.random.split(key, 3)
-    if cfg.eval_plan:
+    if cfg.evaluation.eval_plan:
         plan_index = jnp.zeros((), jnp.int32)
     else:
         plan_index = curriculum.sample_plan_index(k_plan, level, cfg)
@@ -191,8 +191,8 @@ def sample_episode(spec: EnvSpec, key, level, slope=None):
     mag = jax.random.uniform(k_tx, (2,), minval=lo, maxval=hi)
     sign = jnp.where(jax.random.bernoulli(k_ty, 0.5, (2,)), 1.0, -1.0)
     sampled = mag * sign
-    if cfg.fixed_slope_x is not None:
-        sampled = jnp.array([cfg.fixed_slope_x, cfg.fixed_slope_y], jnp.float32)
+    if cfg.evaluation.fixed_slope_x is not None:
+        sampled = jnp.array([cfg.evaluation.fixed_slope_x, cfg.evaluation.fixed_slope_y], jnp.float32)
     if slope is not None:
         sampled = jnp.asarray(slope, jnp.float32)
     walker = spec.init_walker.replace(controller=spec.init_walker.controller.replace(plan=plan))
@@ -203,7 +203,7 @@ def start_episode(spec: EnvSpec, rng, key, cur: curriculum.CurriculumState, slop
     """The EnvState of a fresh episode drawn with `key` at cur's level (start_level without
     curriculum); `rng` becomes the episode's key; cur is carried over."""
     cfg = spec.cfg
-    level = cur.level if cfg.curriculum else jnp.asarray(cfg.start_level, jnp.int32)
+    level = cur.level if cfg.levels.curriculum else jnp.asarray(cfg.levels.start_level, jnp.int32)
     walker, plan, plan_index, slope = sample_episode(spec, key, level, slope)
     l_des = _l_des_at(spec, plan_index, walker.controller.tick) if spec.l_des is not None else None
     frame = observation.observe(spec.layout, walker.controller.plan, plan, walker.controller.tick,
@@ -243,14 +243,15 @@ class Action:
 
 
 def decode_action(cfg: EnvConfig, action, residual_flag) -> Action:
-    """Action (3,) [+xi] [+gate] in [-1, 1] -> Action; with cfg.residual_gate (evaluation)
+    """Action (3,) [+xi] [+gate] in [-1, 1] -> Action; with cfg.residual.residual_gate (evaluation)
     the displacement acts only while the observer flags a disturbance."""
-    delta = action[:3] * cfg.action_bound
-    xi = displacement.map_xi(action[3], cfg) if cfg.learn_xi else jnp.asarray(cfg.xi, jnp.float32)
-    gate = (action[-1] > 0.0).astype(jnp.float32) if cfg.gate else jnp.ones(())
-    if cfg.residual_gate:
+    ac = cfg.action
+    delta = action[:3] * ac.action_bound
+    xi = displacement.map_xi(action[3], cfg) if ac.learn_xi else jnp.asarray(ac.xi, jnp.float32)
+    gate = (action[-1] > 0.0).astype(jnp.float32) if ac.gate else jnp.ones(())
+    if cfg.residual.residual_gate:
         gate = gate * residual_flag.astype(jnp.float32)
-    applied = jnp.clip(delta, -cfg.action_bound, cfg.action_bound) * gate
+    applied = jnp.clip(delta, -ac.action_bound, ac.action_bound) * gate
     return Action(delta=delta, xi=xi, gate=gate, applied=applied)
 
 
@@ -271,7 +272,7 @@ def force_push(cfg: EnvConfig, dist: Disturbance, forced: ForcedDisturbance | No
     if forced is None:
         return dist
     on = forced.push
-    return dist.replace(push_ticks_left=jnp.where(on, cfg.push_ticks, dist.push_ticks_left),
+    return dist.replace(push_ticks_left=jnp.where(on, cfg.disturbance.push_ticks, dist.push_ticks_left),
                         push_body=jnp.where(on, forced.push_body, dist.push_body),
                         push_force=jnp.where(on, forced.push_force, dist.push_force),
                         push_offset=jnp.where(on, forced.push_offset, dist.push_offset))
@@ -281,10 +282,10 @@ def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTimi
     """Start a push with push_probability if none is active (body: torso, base, or the
     swing foot, the latter only in single support); force horizontal, random direction,
     magnitude from the level's range; a finished push's force is cleared."""
-    cfg, bodies = spec.cfg, spec.push_bodies
+    cfg, dc, bodies = spec.cfg, spec.cfg.disturbance, spec.push_bodies
     k_p, k_body, k_mag, k_dir, k_off, k_offdir = jax.random.split(key, 6)
     lo, hi = curriculum.push_force_range(level, cfg)
-    start = (jax.random.uniform(k_p) < cfg.push_probability) & (dist.push_ticks_left <= 0)
+    start = (jax.random.uniform(k_p) < dc.push_probability) & (dist.push_ticks_left <= 0)
     start = start & (hi > 0)
     choices = jnp.where(timing.single_support, 3, 2)  # swing foot only in single support
     pick = jnp.minimum(jnp.floor(jax.random.uniform(k_body) * choices).astype(jnp.int32), choices - 1)
@@ -295,8 +296,8 @@ def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTimi
     force = mag * jnp.array([jnp.cos(ang), jnp.sin(ang), 0.0])
     off_dir = jax.random.normal(k_offdir, (3,))
     off_dir = off_dir / jnp.maximum(jnp.linalg.norm(off_dir), 1e-6)
-    offset = off_dir * jax.random.uniform(k_off, minval=cfg.push_offset_min, maxval=cfg.push_offset_max)
-    ticks_left = jnp.where(start, cfg.push_ticks, dist.push_ticks_left)
+    offset = off_dir * jax.random.uniform(k_off, minval=dc.push_offset_min, maxval=dc.push_offset_max)
+    ticks_left = jnp.where(start, dc.push_ticks, dist.push_ticks_left)
     still = ticks_left > 0
     return dist.replace(push_ticks_left=ticks_left, push_body=jnp.where(start, body, dist.push_body),
                         push_force=jnp.where(start, force, jnp.where(still, dist.push_force, 0.0)),
@@ -321,7 +322,7 @@ class Ticks:
 
 
 def run_ticks(spec: EnvSpec, walker: ctl.WalkerState, dist: Disturbance, res: residual.ResidualState):
-    """(walker, disturbance, residual state, Ticks) after cfg.ticks_per_step control ticks
+    """(walker, disturbance, residual state, Ticks) after cfg.action.ticks_per_step control ticks
     under the slope's wrench and the push (xfrc_applied), the observer run on every tick."""
     cfg, ccfg, robot = spec.cfg, spec.ctrl.cfg, spec.ctrl.robot
     slope_w = disturbances.slope_wrench(robot, ccfg.g, dist.slope[0], dist.slope[1])
@@ -342,7 +343,7 @@ def run_ticks(spec: EnvSpec, walker: ctl.WalkerState, dist: Disturbance, res: re
         return (w, ticks_left - 1, r_state), (tinfo, r, flag, active, w.data.qpos)
 
     (walker, ticks_left, res), (tinfo, res_r, res_flag, active, qpos) = jax.lax.scan(
-        tick, (walker, dist.push_ticks_left, res), None, length=cfg.ticks_per_step)
+        tick, (walker, dist.push_ticks_left, res), None, length=cfg.action.ticks_per_step)
     dist = dist.replace(push_ticks_left=jnp.maximum(ticks_left, 0))
     return walker, dist, res, Ticks(info=tinfo, residual_r=res_r, residual_flag=res_flag,
                                     push_active=active, qpos=qpos, push_point=push_point)
@@ -483,7 +484,7 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
     dist = force_push(cfg, state.disturbance, forced)
     dist = sample_push(spec, dist, k_push, timing, state.curriculum.level)
     # a push (random or forced) starts when its full duration is loaded
-    push_onset = dist.push_ticks_left == cfg.push_ticks
+    push_onset = dist.push_ticks_left == cfg.disturbance.push_ticks
     push_force = dist.push_force
     walker, dist, res, ticks = run_ticks(spec, walker, dist, state.residual)
 
@@ -491,7 +492,8 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
     outcome = episode_outcome(spec, walker, ticks, agent_steps)
     track = tracking(spec, state, walker, ticks, outcome.timing)
     terms = rewards.compute_rewards(cfg, reward_inputs(spec, state, walker, ticks, act, outcome, track))
-    reward = jnp.nan_to_num(terms["total"], nan=cfg.reward_floor, posinf=0.0, neginf=cfg.reward_floor)
+    floor = cfg.reward.reward_floor
+    reward = jnp.nan_to_num(terms["total"], nan=floor, posinf=0.0, neginf=floor)
     cur = curriculum.update_curriculum(cfg, state.curriculum, outcome.completed, outcome.terminated)
     metrics = step_metrics(terms, outcome, cur.level, push_onset, ticks, act, disp_info, track)
 
@@ -579,7 +581,7 @@ class FootstepEnv(Env):
     def sizes_only(cfg: EnvConfig) -> dict:
         """observation_size / action_size of an env with this config, without building it."""
         return {"observation_size": observation_layout(cfg).size,
-                "action_size": 3 + int(cfg.learn_xi) + int(cfg.gate)}
+                "action_size": 3 + int(cfg.action.learn_xi) + int(cfg.action.gate)}
 
     @property
     def single_obs_size(self) -> int:
@@ -703,7 +705,7 @@ def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int =
     and resets its own episodes; `episode_length` is EnvConfig.max_agent_steps)."""
     del episode_length, randomization_fn
     if action_repeat != 1:
-        raise ValueError(f"action_repeat must be 1 (K ticks per step is EnvConfig.ticks_per_step), "
+        raise ValueError(f"action_repeat must be 1 (K ticks per step is EnvConfig.action.ticks_per_step), "
                          f"got {action_repeat}")
     return EpisodeStatsWrapper(VmapWrapper(env))
 

@@ -1,8 +1,31 @@
 """Configuration of the RL environment (report sections 2.2-3.5; seed constants).
 
-One frozen dataclass; `make_env_config(**overrides)` validates names and values before
-anything compiles (unknown keys, negative probabilities, xi outside [0, 1], K < 1, ...).
-Presets for the report's approaches are in `APPROACHES`.
+`EnvConfig` holds four top-level fields and one frozen sub-config per concern:
+
+  robot, step_timing, id_knows_slope, max_agent_steps
+  action       ActionConfig       what an action does: K ticks per step, bound, xi, gate,
+                                  saturation, the anti-collision box
+  observation  ObservationConfig  what the agent observes (approach 4's L, frame stacking)
+  reward       RewardConfig       the reward terms and which failures end an episode
+  disturbance  DisturbanceConfig  random pushes and slopes (full ranges)
+  levels       CurriculumConfig   the curriculum: levels, experience, the plan pool
+  evaluation   EvaluationConfig   evaluation-only: a fixed plan, a fixed slope
+  residual     ResidualConfig     the energy-based residual observer (and its gate)
+
+so `cfg.action.action_bound`, `cfg.levels.start_level`, ... "What an agent is" (the
+networks' input and output, how its action acts) is robot, step_timing, `action` and
+`observation`: an evaluation (hrp4_mjx.evaluate) keeps those of the agent's config.
+(The curriculum's sub-config is `levels`, not `curriculum`: `curriculum` stays the name
+of its on/off field, so that old code reading `cfg.curriculum` fails instead of seeing a
+sub-config, always true.)
+
+Every field name is unique across the sub-configs, so users keep typing flat keys:
+`make_env_config(approach, **overrides)`, `EnvConfig.replace(**changes)`, `--set
+key=value` and the `APPROACHES` presets and evaluation scenarios route a flat field name
+to its sub-config (`FIELD_SECTION`); `EnvConfig.flat()` is the inverse. Every class is
+validated on construction (hrp4_mjx.validation: unknown keys, negative probabilities, xi
+outside [0, 1], K < 1, ...) before anything compiles. `env_config_from_dict` reads a run
+folder's config.json, nested (this layout) or flat (run folders written before it).
 """
 
 from __future__ import annotations
@@ -10,27 +33,36 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from hrp4_mjx.validation import (
+    boolean,
+    fail,
+    int_at_least,
+    non_negative,
+    optional,
+    positive,
+    unit_interval,
+    validate,
+)
+
 TRAINING_PLANS = ("spot", "forward", "backward", "left_right", "right_left")
 VALIDATION_PLANS = ("validation", "diagonal", "sine")  # never drawn in training
 
 
+def _bool_rules(cls) -> dict:
+    """`boolean` for every bool-annotated field of a config class."""
+    return {f.name: boolean for f in dataclasses.fields(cls) if f.type in ("bool", bool)}
+
+
+def _ordered(obj, lo: str, hi: str) -> None:
+    if getattr(obj, lo) > getattr(obj, hi):
+        fail(obj, lo, f"must be <= {hi} = {getattr(obj, hi)}")
+
+
 @dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    robot: str = "hrp4"  # hrp4_mjx.robots.ROBOTS
-    # the controller's step timing, a name in config.STEP_TIMINGS: "report" (single support
-    # 40 ticks, double support 30, IS-MPC preview 150: the report's experiments) or
-    # "reference" (70 / 30 / 100: the reference CPU controller)
-    step_timing: str = "report"
-    # True: the whole-body ID compensates the slope's gravity exactly, as the report's does
-    # (its simulator's gravity is the tilted one); only the IS-MPC's LIP assumes vertical
-    # gravity. False: a blind ID that assumes vertical gravity on a slope
-    id_knows_slope: bool = True
+class ActionConfig:
+    """What an agent's action does (with ObservationConfig, what an agent is)."""
 
-    # --- agent step --------------------------------------------------------------
     ticks_per_step: int = 10  # K control ticks per agent step (the report's MPC-frequency)
-    max_agent_steps: int = 1000  # truncation
-
-    # --- actions -----------------------------------------------------------------
     action_bound: float = 0.02  # |dx|, |dy| (m) and |dtheta| (rad) per agent step
     xi: float = 0.9  # geometric scaling of the displacement over later footsteps (eq. 17)
     learn_xi: bool = False  # approach 3b: xi is an action, mapped to [xi_min, xi_max]
@@ -44,11 +76,40 @@ class EnvConfig:
     collision_box_x: float | None = None  # m, half-length of that box along the support foot's x
     collision_box_y: float | None = None  # m, half-width along its y
 
-    # --- observation -------------------------------------------------------------
+    def __post_init__(self):
+        validate(self, _ACTION_RULES)
+        _ordered(self, "xi_min", "xi_max")
+
+
+_ACTION_RULES = {
+    **_bool_rules(ActionConfig),
+    "ticks_per_step": int_at_least(1),
+    **{name: unit_interval for name in ("xi", "xi_min", "xi_max")},
+    **{name: optional(positive, "from the robot's sole") for name in ("collision_box_x", "collision_box_y")},
+    **{name: positive for name in ("action_bound", "saturation_xy", "saturation_yaw")},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationConfig:
+    """What an agent observes (observation.observation_layout)."""
+
     angular_momentum_obs: bool = False  # approach 4: add L about the support pivot and L_des
     frame_stack: int = 1  # the seed code stacked 4 (used by training)
 
-    # --- reward (eq. 6-13, 18) ---------------------------------------------------
+    def __post_init__(self):
+        validate(self, _OBSERVATION_RULES)
+
+
+_OBSERVATION_RULES = {**_bool_rules(ObservationConfig), "frame_stack": int_at_least(1)}
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """The reward (eq. 6-13, 18), and which failures end an episode: terminations are
+    what r_state (eq. 7) charges, terminated_penalty x a reason's multiplier, so the
+    switch that makes an IS-MPC failure a termination lives with its penalties."""
+
     alive_bonus: float = 3.0
     w_height: float = 0.1  # w_h in eq. 8 (the seed's w_ZH)
     w_vel_ref: float = 1.5
@@ -76,7 +137,7 @@ class EnvConfig:
     # walking on the ADMM's iterate (ZMP plan outside its box) and only the physics ends an
     # episode (a fall, an infeasible ID, a feet collision, a non-finite state); the IS-MPC's
     # status stays in the metrics (`mpc/failed_ticks`) and the evaluation trace. True: an
-    # IS-MPC failure ends the episode, with the penalties below.
+    # IS-MPC failure ends the episode, with the penalties above.
     terminate_on_mpc_failure: bool = False
     penalty_id_infeasible: float = 3.0
     penalty_feet_collision: float = 5.0
@@ -86,7 +147,24 @@ class EnvConfig:
     checkpoint_every: int = 3
     reward_floor: float = -1500.0
 
-    # --- disturbances ------------------------------------------------------------
+    def __post_init__(self):
+        validate(self, _REWARD_RULES)
+
+
+_REWARD_RULES = {
+    **_bool_rules(RewardConfig),
+    "checkpoint_every": int_at_least(1),
+    "w_footstep_close": optional(non_negative, "= w_footstep"),
+    **{name: positive
+       for name in ("sigma_vel_ref", "sigma_ang_mom", "sigma_footstep", "sigma_footstep_bonus")},
+    "action_damping": non_negative,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class DisturbanceConfig:
+    """Random pushes and slopes in their full ranges (the curriculum scales them)."""
+
     disturbances: bool = True  # False: flat floor, no pushes
     push_probability: float = 0.03  # per agent step
     push_force_min: float = 50.0  # N (full range; scaled by the curriculum)
@@ -97,7 +175,27 @@ class EnvConfig:
     slope_min: float = 0.06  # rad x level x 0.01 (seed code)
     slope_max: float = 0.12
 
-    # --- curriculum (section 3.5.1) ------------------------------------------------
+    def __post_init__(self):
+        validate(self, _DISTURBANCE_RULES)
+        for lo, hi in (("push_force_min", "push_force_max"), ("push_offset_min", "push_offset_max"),
+                       ("slope_min", "slope_max")):
+            _ordered(self, lo, hi)
+
+
+_DISTURBANCE_RULES = {
+    **_bool_rules(DisturbanceConfig),
+    "push_ticks": int_at_least(1),
+    "push_probability": unit_interval,
+    **{name: non_negative for name in ("push_force_min", "push_force_max", "push_offset_min",
+                                       "push_offset_max", "slope_min", "slope_max")},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class CurriculumConfig:
+    """The curriculum (section 3.5.1): levels, experience, the plan pool by level
+    (EnvConfig.levels)."""
+
     curriculum: bool = True
     start_level: int = 20
     max_level: int = 100
@@ -109,91 +207,183 @@ class EnvConfig:
     training_plans: tuple = TRAINING_PLANS
     default_plan: str = "straight"
 
-    # --- evaluation scenarios (never used in training) -------------------------------
+    def __post_init__(self):
+        validate(self, _CURRICULUM_RULES)
+        if not 0 <= self.start_level <= self.max_level:
+            fail(self, "start_level", f"must be in [0, max_level = {self.max_level}]")
+        from hrp4_mjx.plan import NAMED_PLANS  # local: plan imports nothing from here
+
+        for plan in tuple(self.training_plans) + (self.default_plan,):
+            if plan not in NAMED_PLANS:
+                fail(self, "training_plans", f"unknown plan {plan!r}")
+            if plan in VALIDATION_PLANS:
+                fail(self, "training_plans", f"{plan!r} is a validation plan and is never used in training")
+
+
+_CURRICULUM_RULES = {
+    **_bool_rules(CurriculumConfig),
+    **{name: int_at_least(1) for name in ("level_up_experience", "max_level")},
+}
+
+
+def _slope_angle(v):
+    ok = v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                       and abs(v) < 0.5)
+    return None if ok else "must be a finite angle within (-0.5, 0.5) rad"
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluationConfig:
+    """Evaluation scenarios only (never used in training)."""
+
     eval_plan: str = ""  # non-empty: every episode walks this named plan (validation plans allowed)
     fixed_slope_x: float | None = None  # rad about x; with fixed_slope_y replaces the sampled slope
     fixed_slope_y: float | None = None
 
-    # --- energy-based residual observer (report sec. 5.1; residual.py) ---------------
-    # Always run inside the tick loop (a few flops per tick) so r(t) is logged; with
-    # residual_gate the agent's displacement is applied only while it flags a disturbance.
+    def __post_init__(self):
+        from hrp4_mjx.plan import NAMED_PLANS
+
+        if self.eval_plan and self.eval_plan not in NAMED_PLANS:
+            fail(self, "eval_plan", f"unknown plan; choose one of {sorted(NAMED_PLANS)}")
+        if (self.fixed_slope_x is None) != (self.fixed_slope_y is None):
+            fail(self, "fixed_slope_x", "fixed_slope_x and fixed_slope_y are set together")
+        validate(self, _EVALUATION_RULES)
+
+
+_EVALUATION_RULES = {"fixed_slope_x": _slope_angle, "fixed_slope_y": _slope_angle}
+
+
+@dataclasses.dataclass(frozen=True)
+class ResidualConfig:
+    """The energy-based residual observer (report sec. 5.1; residual.py). Always run
+    inside the tick loop (a few flops per tick) so r(t) is logged; with residual_gate
+    (evaluation) the agent's displacement is applied only while it flags a disturbance."""
+
     residual_gate: bool = False
     residual_gain: float = 100.0  # G, 1/s
     residual_threshold: float = 0.02  # on |r|, m^2/s (calibrated on nominal walks: see README)
     residual_window: int = 5  # ticks above threshold before a flag
 
     def __post_init__(self):
-        _validate(self)
+        validate(self, _RESIDUAL_RULES)
 
 
-def _validate(cfg: EnvConfig) -> None:
-    def fail(name, why):
-        raise ValueError(f"EnvConfig.{name} = {getattr(cfg, name)!r}: {why}")
+_RESIDUAL_RULES = {
+    **_bool_rules(ResidualConfig),
+    "residual_window": int_at_least(1),
+    **{name: positive for name in ("residual_gain", "residual_threshold")},
+}
 
-    for f in dataclasses.fields(cfg):
-        if f.type in ("bool", bool) and not isinstance(getattr(cfg, f.name), bool):
-            fail(f.name, "must be True or False")
-    for name in ("ticks_per_step", "max_agent_steps", "frame_stack", "checkpoint_every",
-                 "push_ticks", "level_up_experience", "max_level", "residual_window"):
-        v = getattr(cfg, name)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            fail(name, "must be an int >= 1")
-    for name in ("xi", "xi_min", "xi_max", "push_probability"):
-        v = getattr(cfg, name)
-        if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-            fail(name, "must be in [0, 1]")
-    if cfg.xi_min > cfg.xi_max:
-        fail("xi_min", f"must be <= xi_max = {cfg.xi_max}")
-    v = cfg.w_footstep_close
-    if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
-                                                      and v >= 0)):
-        fail("w_footstep_close", "must be None (= w_footstep) or a finite number >= 0")
-    for name in ("collision_box_x", "collision_box_y"):
-        v = getattr(cfg, name)
-        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            fail(name, "must be None (from the robot's sole) or a finite number > 0")
-    for name in ("action_bound", "saturation_xy", "saturation_yaw", "sigma_vel_ref", "sigma_ang_mom",
-                 "sigma_footstep", "sigma_footstep_bonus", "residual_gain", "residual_threshold"):
-        v = getattr(cfg, name)
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            fail(name, "must be a finite number > 0")
-    for name in ("push_force_min", "push_force_max", "push_offset_min", "push_offset_max",
-                 "slope_min", "slope_max", "action_damping"):
-        v = getattr(cfg, name)
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-            fail(name, "must be a finite number >= 0")
-    for lo, hi in (("push_force_min", "push_force_max"), ("push_offset_min", "push_offset_max"),
-                   ("slope_min", "slope_max")):
-        if getattr(cfg, lo) > getattr(cfg, hi):
-            fail(lo, f"must be <= {hi} = {getattr(cfg, hi)}")
-    if not 0 <= cfg.start_level <= cfg.max_level:
-        fail("start_level", f"must be in [0, max_level = {cfg.max_level}]")
-    from hrp4_mjx.config import STEP_TIMINGS
-    from hrp4_mjx.plan import NAMED_PLANS  # local: plan imports nothing from here
-    from hrp4_mjx.robots import ROBOTS
-
-    if cfg.step_timing not in STEP_TIMINGS:
-        fail("step_timing", f"unknown step timing; choose one of {sorted(STEP_TIMINGS)}")
-    if cfg.robot not in ROBOTS:
-        fail("robot", f"unknown robot; choose one of {sorted(ROBOTS)}")
-
-    if cfg.eval_plan and cfg.eval_plan not in NAMED_PLANS:
-        fail("eval_plan", f"unknown plan; choose one of {sorted(NAMED_PLANS)}")
-    if (cfg.fixed_slope_x is None) != (cfg.fixed_slope_y is None):
-        fail("fixed_slope_x", "fixed_slope_x and fixed_slope_y are set together")
-    for name in ("fixed_slope_x", "fixed_slope_y"):
-        v = getattr(cfg, name)
-        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and abs(v) < 0.5):
-            fail(name, "must be a finite angle within (-0.5, 0.5) rad")
-
-    for plan in tuple(cfg.training_plans) + (cfg.default_plan,):
-        if plan not in NAMED_PLANS:
-            fail("training_plans", f"unknown plan {plan!r}")
-        if plan in VALIDATION_PLANS:
-            fail("training_plans", f"{plan!r} is a validation plan and is never used in training")
+# EnvConfig's sub-config fields and their classes
+SECTIONS = {"action": ActionConfig, "observation": ObservationConfig, "reward": RewardConfig,
+            "disturbance": DisturbanceConfig, "levels": CurriculumConfig, "evaluation": EvaluationConfig,
+            "residual": ResidualConfig}
 
 
-# The report's approaches (section 3) as overrides of the defaults.
+def _a(cls) -> str:
+    return f"{'an' if cls.__name__[0] in 'AEIOU' else 'a'} {cls.__name__}"
+
+
+def _instance_of(cls):
+    def rule(v):
+        return None if isinstance(v, cls) else f"must be {_a(cls)}"
+    return rule
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The environment's configuration: four fields and the sub-configs (module doc)."""
+
+    robot: str = "hrp4"  # hrp4_mjx.robots.ROBOTS
+    # the controller's step timing, a name in config.STEP_TIMINGS: "report" (single support
+    # 40 ticks, double support 30, IS-MPC preview 150: the report's experiments) or
+    # "reference" (70 / 30 / 100: the reference CPU controller)
+    step_timing: str = "report"
+    # True: the whole-body ID compensates the slope's gravity exactly, as the report's does
+    # (its simulator's gravity is the tilted one); only the IS-MPC's LIP assumes vertical
+    # gravity. False: a blind ID that assumes vertical gravity on a slope
+    id_knows_slope: bool = True
+    max_agent_steps: int = 1000  # truncation
+
+    action: ActionConfig = dataclasses.field(default_factory=ActionConfig)
+    observation: ObservationConfig = dataclasses.field(default_factory=ObservationConfig)
+    reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+    disturbance: DisturbanceConfig = dataclasses.field(default_factory=DisturbanceConfig)
+    levels: CurriculumConfig = dataclasses.field(default_factory=CurriculumConfig)
+    evaluation: EvaluationConfig = dataclasses.field(default_factory=EvaluationConfig)
+    residual: ResidualConfig = dataclasses.field(default_factory=ResidualConfig)
+
+    def __post_init__(self):
+        validate(self, _ENV_RULES)
+        from hrp4_mjx.config import STEP_TIMINGS
+        from hrp4_mjx.robots import ROBOTS
+
+        if self.step_timing not in STEP_TIMINGS:
+            fail(self, "step_timing", f"unknown step timing; choose one of {sorted(STEP_TIMINGS)}")
+        if self.robot not in ROBOTS:
+            fail(self, "robot", f"unknown robot; choose one of {sorted(ROBOTS)}")
+
+    def replace(self, **changes) -> "EnvConfig":
+        """A copy with `changes`: flat field names (routed to their sub-config, FIELD_SECTION)
+        and/or sub-configs by name (action=ActionConfig(...)); a replaced sub-config is
+        replaced first, the flat fields then apply on top. Unknown keys are an error."""
+        _check_keys(changes)
+        top, sections, per_section = {}, {}, {}
+        for key, value in changes.items():
+            if key in SECTIONS:
+                sections[key] = value
+            elif FIELD_SECTION[key] is None:
+                top[key] = value
+            else:
+                per_section.setdefault(FIELD_SECTION[key], {})[key] = value
+        for name, values in per_section.items():
+            base = sections.get(name, getattr(self, name))
+            if not isinstance(base, SECTIONS[name]):
+                raise ValueError(f"EnvConfig.{name} = {base!r}: must be {_a(SECTIONS[name])}")
+            sections[name] = dataclasses.replace(base, **values)
+        return dataclasses.replace(self, **top, **sections)
+
+    def flat(self) -> dict:
+        """{flat key: value} of every field (FIELD_SECTION's order)."""
+        return {key: getattr(self if section is None else getattr(self, section), key)
+                for key, section in FIELD_SECTION.items()}
+
+    def __getattr__(self, name):  # only for names that are not attributes
+        section = FIELD_SECTION.get(name)
+        if section is not None:
+            raise AttributeError(f"EnvConfig has no attribute {name!r}: it is EnvConfig.{section}.{name} "
+                                 f"({SECTIONS[section].__name__})")
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+
+_ENV_RULES = {
+    "id_knows_slope": boolean,
+    "max_agent_steps": int_at_least(1),
+    **{name: _instance_of(cls) for name, cls in SECTIONS.items()},
+}
+
+
+def _field_sections() -> dict:
+    """{flat key: sub-config name, or None for EnvConfig's own fields}; keys are unique."""
+    out = {f.name: None for f in dataclasses.fields(EnvConfig) if f.name not in SECTIONS}
+    for section, cls in SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            if f.name in out or f.name in SECTIONS:
+                raise AssertionError(f"EnvConfig key {f.name!r} is not unique ({section}, {out.get(f.name)})")
+            out[f.name] = section
+    return out
+
+
+FIELD_SECTION = _field_sections()
+
+
+def _check_keys(keys) -> None:
+    unknown = sorted(set(keys) - set(FIELD_SECTION) - set(SECTIONS))
+    if unknown:
+        raise ValueError(f"unknown EnvConfig key(s) {unknown}; valid keys: {sorted(FIELD_SECTION)}")
+
+
+# The report's approaches (section 3) as overrides of the defaults (flat keys).
 APPROACHES = {
     "approach1": dict(xi=0.0),
     "approach2": dict(xi=1.0),
@@ -205,15 +395,35 @@ APPROACHES = {
 
 
 def make_env_config(approach: str | None = None, **overrides) -> EnvConfig:
-    """EnvConfig from an approach preset plus overrides; unknown keys are an error."""
-    fields = {f.name for f in dataclasses.fields(EnvConfig)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(f"unknown EnvConfig key(s) {unknown}; valid keys: {sorted(fields)}")
+    """EnvConfig from an approach preset plus overrides (flat keys, or sub-configs by
+    name: see EnvConfig.replace); unknown keys are an error."""
+    _check_keys(overrides)
     values = {}
     if approach is not None:
         if approach not in APPROACHES:
             raise ValueError(f"unknown approach {approach!r}; choose one of {sorted(APPROACHES)}")
         values.update(APPROACHES[approach])
     values.update(overrides)
-    return EnvConfig(**values)
+    return EnvConfig().replace(**values)
+
+
+def env_config_from_dict(saved: dict) -> EnvConfig:
+    """The EnvConfig of a run folder's config.json "env" entry: nested ({"robot": ...,
+    "action": {...}, ...}, this layout) or flat ({"robot": ..., "xi": ..., ...}, run
+    folders written before the split); JSON lists become tuples. Missing keys take their
+    defaults; unknown keys are an error."""
+    changes = {}
+    for key, value in saved.items():
+        if key in SECTIONS and isinstance(value, dict):
+            wrong = sorted(set(value) - {f.name for f in dataclasses.fields(SECTIONS[key])})
+            if wrong:
+                raise ValueError(f"unknown {SECTIONS[key].__name__} key(s) {wrong} in EnvConfig.{key}")
+            changes.update(value)
+        else:
+            changes[key] = value
+    return EnvConfig().replace(**{k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()})
+
+
+__all__ = ["EnvConfig", "ActionConfig", "ObservationConfig", "RewardConfig", "DisturbanceConfig",
+           "CurriculumConfig", "EvaluationConfig", "ResidualConfig", "SECTIONS", "FIELD_SECTION",
+           "APPROACHES", "TRAINING_PLANS", "VALIDATION_PLANS", "make_env_config", "env_config_from_dict"]

@@ -45,11 +45,6 @@ DETECTION_HORIZON_TICKS = 100  # 1 s: a push not flagged by then counts as misse
 # (2 s) after the last push, or before the first
 GATE_AFTER_PUSH = 5
 GATE_QUIET_AFTER = 20
-# fields of an agent's EnvConfig that define what it observes and how its action acts;
-# a scenario overrides only the disturbances, the plan, and the curriculum
-AGENT_FIELDS = ("robot", "step_timing", "ticks_per_step", "action_bound", "xi", "learn_xi", "xi_min",
-                "xi_max", "gate", "saturation_xy", "saturation_yaw", "angular_momentum_obs", "frame_stack",
-                "collision_box_x", "collision_box_y")
 SLOPE_DIRECTIONS = ("+X", "-X", "+Y", "-Y")
 
 
@@ -74,7 +69,7 @@ def nominal_agent(approach: str = "approach3") -> Agent:
     def act(obs, key):
         del key
         action = jnp.zeros(obs.shape[:-1] + (size,))
-        return action.at[..., -1].set(-1.0) if env_cfg.gate else action
+        return action.at[..., -1].set(-1.0) if env_cfg.action.gate else action
     return Agent(name="nominal", env_cfg=env_cfg, act=act, nominal=True)
 
 
@@ -92,7 +87,7 @@ def load_agent(run_dir: str, deterministic: bool = True) -> Agent:
     def act(obs, key):
         return policy(obs, key)[0]
     gate_prob = None
-    if env_cfg.gate:
+    if env_cfg.action.gate:
         dist = networks.parametric_action_distribution
 
         def gate_prob(obs):
@@ -110,11 +105,15 @@ def scenario_env_config(agent: Agent, scenario: str, **overrides) -> EnvConfig:
 
 
 def agent_env_config(agent: Agent, **overrides) -> EnvConfig:
-    """EnvConfig with the agent's own AGENT_FIELDS (and approach 4's reward switch) plus
-    `overrides` (the plan, disturbances, curriculum of an evaluation)."""
-    mine = {k: getattr(agent.env_cfg, k) for k in AGENT_FIELDS}
-    if agent.env_cfg.angular_momentum_obs:
-        mine["use_ang_mom_reward"] = agent.env_cfg.use_ang_mom_reward
+    """The defaults with what the agent is, from its own config: its robot, step timing,
+    and its `action` and `observation` sub-configs (what it observes, how its action
+    acts; approach 4 also keeps its reward switch use_ang_mom_reward), plus `overrides`
+    (flat keys: the plan, disturbances, curriculum of an evaluation), which win."""
+    own = agent.env_cfg
+    mine = {"robot": own.robot, "step_timing": own.step_timing, "action": own.action,
+            "observation": own.observation}
+    if own.observation.angular_momentum_obs:
+        mine["use_ang_mom_reward"] = own.reward.use_ang_mom_reward
     return make_env_config(None, **{**mine, **overrides})
 
 
@@ -402,7 +401,7 @@ def run_scenario(agent: Agent, scenario: str, episodes: int, seed: int = 0, reco
     res = run_episodes(cfg, agent, episodes, seed=seed, record=record, chunk=chunk, log=log)
     metrics = summarize(res)
     metrics.update({"scenario": scenario, "agent": agent.name, "residual_gate": residual_gate,
-                    "residual_threshold": cfg.residual_threshold, "seed": seed})
+                    "residual_threshold": cfg.residual.residual_threshold, "seed": seed})
     return metrics, res
 
 

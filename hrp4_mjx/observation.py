@@ -36,7 +36,7 @@ BASE_FIELDS = (
     ("next_footstep", 3),  # the (displaced) next footstep relative to the support footstep
     ("next_footstep_nominal", 3),  # the nominal plan's next footstep, same frame
 )
-# approach 4 (cfg.angular_momentum_obs): L about the support sole and the nominal L_des
+# approach 4 (cfg.observation.angular_momentum_obs): L about the support sole and the nominal L_des
 ANG_MOM_FIELDS = (("ang_mom", 3), ("ang_mom_des", 3))
 
 
@@ -91,8 +91,8 @@ class ObsLayout:
 
 def observation_layout(cfg: EnvConfig) -> ObsLayout:
     """The layout of an env of this config (approach 4 adds L, L_des; frame_stack frames)."""
-    fields = BASE_FIELDS + (ANG_MOM_FIELDS if cfg.angular_momentum_obs else ())
-    return ObsLayout(fields=fields, frame_stack=cfg.frame_stack)
+    fields = BASE_FIELDS + (ANG_MOM_FIELDS if cfg.observation.angular_momentum_obs else ())
+    return ObsLayout(fields=fields, frame_stack=cfg.observation.frame_stack)
 
 
 OBS_LAYOUT = ObsLayout()

@@ -20,7 +20,7 @@ episode is the zero action (the nominal controller), so the oracle's success is 
 nominal's by construction; the best candidate per episode is kept across rounds.
 
 Search (per episode, rounds of `candidates` open-loop sequences; actions NORMALISED,
-`EnvConfig.action_bound` per unit): score = success first, then agent steps survived.
+`EnvConfig.action.action_bound` per unit): score = success first, then agent steps survived.
 Round 0: the zero action plus time-correlated perturbations of it over the whole horizon;
 then, per strategy,
   * "smooth" (default): perturb the best-so-far on the whole horizon;
@@ -89,13 +89,13 @@ def _open_loop_agent() -> evaluate.Agent:
 
 def searched_dims(env_cfg: EnvConfig) -> int:
     """Action entries the oracle searches: the displacement (3) and approach 3b's xi."""
-    return 3 + int(env_cfg.learn_xi)
+    return 3 + int(env_cfg.action.learn_xi)
 
 
 def full_actions(searched: np.ndarray, env_cfg: EnvConfig) -> np.ndarray:
     """(..., T, A) env actions from searched entries (..., T, searched_dims): a gate entry
     (hybrid layout) open (+1) where the displacement is non-zero, closed (-1) elsewhere."""
-    if not env_cfg.gate:
+    if not env_cfg.action.gate:
         return searched
     acting = np.any(searched[..., :3] != 0, axis=-1, keepdims=True)
     return np.concatenate([searched, np.where(acting, 1.0, -1.0).astype(searched.dtype)], axis=-1)
@@ -104,11 +104,11 @@ def full_actions(searched: np.ndarray, env_cfg: EnvConfig) -> np.ndarray:
 def horizon_steps(env: FootstepEnv) -> int:
     """Agent steps until the plan is completed (step index n - 3), capped by
     max_agent_steps: actions beyond it cannot matter."""
-    if not env.cfg.eval_plan:
-        raise ValueError("the oracle needs an evaluation config (EnvConfig.eval_plan set)")
-    plan = ctl.build_plan(env.ctrl, env.cfg.eval_plan)
+    if not env.cfg.evaluation.eval_plan:
+        raise ValueError("the oracle needs an evaluation config (EnvConfig.evaluation.eval_plan set)")
+    plan = ctl.build_plan(env.ctrl, env.cfg.evaluation.eval_plan)
     end = int(plan.start_tick[int(plan.num_steps) - 3])
-    return int(min(env.cfg.max_agent_steps, math.ceil(end / env.cfg.ticks_per_step) + 1))
+    return int(min(env.cfg.max_agent_steps, math.ceil(end / env.cfg.action.ticks_per_step) + 1))
 
 
 def smooth_noise(rng: np.random.Generator, n: int, horizon: int, dims: int, knot_every: int) -> np.ndarray:

@@ -7,7 +7,7 @@ the set of names is `REWARD_NAMES` whatever the config (gated-off terms are 0), 
 metrics pytree has the same structure in every approach.
 
     R = r_state + r_phase + r_cp + r_CoM + r_fs1 + r_fs2 [+ r_L]          (6), (18)
-    total = max(R, cfg.reward_floor)
+    total = max(R, cfg.reward.reward_floor)
 
 Kernel (eq. 13): Ker_v(e) = w_v exp(-(e / sigma_v)^2).
 
@@ -76,7 +76,7 @@ class RewardInputs:
         support frame, m.
       ang_mom: (2,) float32 angular momentum L about the support contact point, kg m^2/s.
       ang_mom_des: (2,) float32 desired L_des (from nominal runs), kg m^2/s; zeros when
-        cfg.use_ang_mom_reward is off.
+        cfg.reward.use_ang_mom_reward is off.
     """
 
     terminations: dict
@@ -123,7 +123,7 @@ def state_reward(cfg: EnvConfig, terminations: dict):
     in eq. 7; both use penalty_fall."""
     flags = jnp.stack([_bool(terminations[t.name]) for t in terminations_lib.TERMINATIONS])
     worst = jnp.min(jnp.where(flags, terminations_lib.penalties(cfg), jnp.inf))
-    return jnp.where(jnp.any(flags), worst, _f32(cfg.alive_bonus))
+    return jnp.where(jnp.any(flags), worst, _f32(cfg.reward.alive_bonus))
 
 
 def swing_reward(cfg: EnvConfig, com_height, com_height_ref, action, remaining_swing):
@@ -136,14 +136,14 @@ def swing_reward(cfg: EnvConfig, com_height, com_height_ref, action, remaining_s
     a = _f32(action)
     height_err = _f32(com_height) - _f32(com_height_ref)
     dt_r = jnp.maximum(_f32(remaining_swing), 0.0)
-    return (-cfg.w_height * jnp.square(height_err)
-            - cfg.w_action_swing * jnp.sum(a * a) / (dt_r + cfg.action_damping))
+    return (-cfg.reward.w_height * jnp.square(height_err)
+            - cfg.reward.w_action_swing * jnp.sum(a * a) / (dt_r + cfg.reward.action_damping))
 
 
 def double_support_reward(cfg: EnvConfig, action):
     """r_ds (eq. 9), (): -w_a a'a."""
     a = _f32(action)
-    return -cfg.w_action_ds * jnp.sum(a * a)
+    return -cfg.reward.w_action_ds * jnp.sum(a * a)
 
 
 def phase_reward(cfg: EnvConfig, single_support, com_height, com_height_ref, action, remaining_swing):
@@ -159,17 +159,17 @@ def checkpoint_reward(cfg: EnvConfig, reached_new_step, step_index, plan_complet
     that completes the plan (eq. 10's second case, whatever the final index). Paid at most
     once per step."""
     idx = jnp.asarray(step_index, jnp.int32)
-    at_checkpoint = _bool(reached_new_step) & (idx > 0) & (idx % cfg.checkpoint_every == 0)
+    at_checkpoint = _bool(reached_new_step) & (idx > 0) & (idx % cfg.reward.checkpoint_every == 0)
     done = _bool(plan_completed)
-    return (jnp.where(at_checkpoint | done, _f32(cfg.checkpoint_bonus), 0.0)
-            + jnp.where(done, _f32(cfg.end_of_plan_bonus), 0.0))
+    return (jnp.where(at_checkpoint | done, _f32(cfg.reward.checkpoint_bonus), 0.0)
+            + jnp.where(done, _f32(cfg.reward.end_of_plan_bonus), 0.0))
 
 
 def com_vel_reward(cfg: EnvConfig, com_vel, com_vel_ref):
     """r_CoM (eq. 11), (): Ker(vx - vx_ref) + Ker(vy - vy_ref), w_vel_ref, sigma_vel_ref (m/s).
     Maximum 2 w_vel_ref at perfect tracking."""
     e = _f32(com_vel)[..., :2] - _f32(com_vel_ref)[..., :2]
-    return jnp.sum(kernel(e, cfg.w_vel_ref, cfg.sigma_vel_ref), axis=-1)
+    return jnp.sum(kernel(e, cfg.reward.w_vel_ref, cfg.reward.sigma_vel_ref), axis=-1)
 
 
 def footstep_close_reward(cfg: EnvConfig, next_footstep):
@@ -178,24 +178,24 @@ def footstep_close_reward(cfg: EnvConfig, next_footstep):
     footstep's (x, y) relative to the support foot, m. The kernel takes the squared
     distance as written in eq. 12, so sigma_footstep is in m^2 (see the module doc for how
     flat that makes the penalty)."""
-    w = cfg.w_footstep if cfg.w_footstep_close is None else cfg.w_footstep_close
-    return -kernel(_sq_norm_xy(next_footstep), w, cfg.sigma_footstep)
+    w = cfg.reward.w_footstep if cfg.reward.w_footstep_close is None else cfg.reward.w_footstep_close
+    return -kernel(_sq_norm_xy(next_footstep), w, cfg.reward.sigma_footstep)
 
 
 def footstep_bonus_reward(cfg: EnvConfig, next_footstep, next_footstep_orig):
     """r_fs2 (eq. 12), (): Ker_f(|df^r|^2) with w_footstep, sigma_footstep_bonus (m^2); df^r
     = displaced minus original next footstep (x, y) in the support frame, m. The caller
-    gates it on cfg.use_footstep_bonus."""
+    gates it on cfg.reward.use_footstep_bonus."""
     d = _f32(next_footstep)[..., :2] - _f32(next_footstep_orig)[..., :2]
-    return kernel(_sq_norm_xy(d), cfg.w_footstep, cfg.sigma_footstep_bonus)
+    return kernel(_sq_norm_xy(d), cfg.reward.w_footstep, cfg.reward.sigma_footstep_bonus)
 
 
 def ang_mom_reward(cfg: EnvConfig, ang_mom, ang_mom_des):
     """r_L (eq. 18), (): Ker_L(|L_des - L|) with w_ang_mom, sigma_ang_mom (kg m^2/s) on the
     (x, y) components. Written with |e|^2 directly (no sqrt, so no NaN gradient at e = 0).
-    The caller gates it on cfg.use_ang_mom_reward."""
+    The caller gates it on cfg.reward.use_ang_mom_reward."""
     e2 = _sq_norm_xy(_f32(ang_mom_des)[..., :2] - _f32(ang_mom)[..., :2])
-    return cfg.w_ang_mom * jnp.exp(-e2 / cfg.sigma_ang_mom**2)
+    return cfg.reward.w_ang_mom * jnp.exp(-e2 / cfg.reward.sigma_ang_mom**2)
 
 
 def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
@@ -207,7 +207,7 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
 
     Returns:
       dict with keys `REWARD_NAMES`, each a () float32: the terms (0 when gated off or
-      non-finite) and 'total' = max(sum of the terms, cfg.reward_floor).
+      non-finite) and 'total' = max(sum of the terms, cfg.reward.reward_floor).
     """
     zero = jnp.zeros((), jnp.float32)
     terms = {
@@ -219,12 +219,12 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
         "com_vel": com_vel_reward(cfg, inputs.com_vel, inputs.com_vel_ref),
         "footstep_close": footstep_close_reward(cfg, inputs.next_footstep),
         "footstep_bonus": (footstep_bonus_reward(cfg, inputs.next_footstep, inputs.next_footstep_orig)
-                           if cfg.use_footstep_bonus else zero),
+                           if cfg.reward.use_footstep_bonus else zero),
         "ang_mom": (ang_mom_reward(cfg, inputs.ang_mom, inputs.ang_mom_des)
-                    if cfg.use_ang_mom_reward else zero),
+                    if cfg.reward.use_ang_mom_reward else zero),
     }
     terms = {k: jnp.where(jnp.isfinite(v), _f32(v), 0.0) for k, v in terms.items()}
-    terms["total"] = jnp.maximum(sum(terms.values()), _f32(cfg.reward_floor))
+    terms["total"] = jnp.maximum(sum(terms.values()), _f32(cfg.reward.reward_floor))
     return terms
 
 

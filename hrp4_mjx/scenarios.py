@@ -1,4 +1,5 @@
-"""The report's evaluation scenarios (section 4) as named EnvConfig overrides.
+"""The report's evaluation scenarios (section 4) as named EnvConfig overrides (flat keys,
+routed to their sub-configs by make_env_config).
 
 Pushes as in the report: 50-150 N with 3% probability per agent step (full range: the
 curriculum is off and its level fixed where the push range is full), on the torso, the
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from hrp4_mjx.env_config import EnvConfig, make_env_config
+from hrp4_mjx.env_config import CurriculumConfig, EnvConfig, make_env_config
 
 # Sim 3's slope (deg about x, about y), and the factor that makes it `sim3_hard`: the
 # smallest scale on the grid 1.1, 1.2, ... at which the nominal controller fails at least
@@ -22,7 +23,7 @@ SIM3_SLOPE_DEG = (3.0, 1.0)
 SIM3_HARD_SCALE = 1.2
 
 _PUSHES = dict(disturbances=True, push_probability=0.03, push_force_min=50.0, push_force_max=150.0,
-               curriculum=False, start_level=EnvConfig.force_full_level)
+               curriculum=False, start_level=CurriculumConfig.force_full_level)
 _FLAT = dict(fixed_slope_x=0.0, fixed_slope_y=0.0)
 _NO_PUSHES = dict(push_probability=0.0)
 

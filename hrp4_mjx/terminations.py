@@ -1,6 +1,6 @@
 """Why an episode ends: the one table of termination reasons, and the tests behind them.
 
-`TERMINATIONS` lists every reason once, with the EnvConfig field of its penalty
+`TERMINATIONS` lists every reason once, with the RewardConfig field of its penalty
 multiplier (r_state, eq. 7: terminated_penalty x multiplier). The reward (`rewards.py`),
 the env's metrics (`termination/<name>`) and the evaluation's `falls_by_reason` all read
 this table, so a reason added here appears everywhere, in the same order.
@@ -33,7 +33,7 @@ FALL_TILT_RAD = 0.5
 @dataclasses.dataclass(frozen=True)
 class Termination:
     """One reason an episode ends: `name` (metrics key termination/<name>) and the
-    EnvConfig field of its multiplier of terminated_penalty."""
+    RewardConfig field (EnvConfig.reward) of its multiplier of terminated_penalty."""
 
     name: str
     penalty_field: str
@@ -99,11 +99,11 @@ def detect(ticks, primal_tol: float, lip_height: float, sole_size) -> dict:
 def terminal_reasons(cfg: EnvConfig, reasons: dict) -> dict:
     """The reasons that end the episode this step, from every failure detected ({name: ()
     bool}, keys = REASONS). A non-finite state hides the others (they are read from it);
-    with cfg.terminate_on_mpc_failure off the IS-MPC failures do not end it (the walk
+    with cfg.reward.terminate_on_mpc_failure off the IS-MPC failures do not end it (the walk
     goes on with the ADMM's best iterate until the physics ends it)."""
     nonfinite = reasons["nonfinite"]
     out = {k: v & ~nonfinite if k != "nonfinite" else v for k, v in reasons.items()}
-    if not cfg.terminate_on_mpc_failure:
+    if not cfg.reward.terminate_on_mpc_failure:
         for k in MPC_REASONS:
             out[k] = jnp.zeros_like(out[k])
     return out
@@ -117,8 +117,9 @@ def terminated(reasons: dict):
 
 def penalties(cfg: EnvConfig):
     """(len(TERMINATIONS),) float32 r_state of each reason: terminated_penalty x its multiplier."""
-    return cfg.terminated_penalty * jnp.array([getattr(cfg, t.penalty_field) for t in TERMINATIONS],
-                                              jnp.float32)
+    rc = cfg.reward
+    return rc.terminated_penalty * jnp.array([getattr(rc, t.penalty_field) for t in TERMINATIONS],
+                                             jnp.float32)
 
 
 __all__ = ["Termination", "TERMINATIONS", "REASONS", "FALL_COM_DROP_M", "FALL_TILT_RAD", "fallen",

@@ -2,7 +2,8 @@
 survives interruptions.
 
 `train(TrainConfig, out_dir)`:
-  out_dir/config.json          resolved TrainConfig + EnvConfig (what was trained)
+  out_dir/config.json          resolved TrainConfig + EnvConfig (what was trained; the env
+                               nested by sub-config, {"robot": ..., "action": {...}, ...})
   out_dir/checkpoints/<step>/  orbax checkpoints (brax's format: normalizer, policy, value
                                params + the network config), one per evaluation
   out_dir/metrics.csv          one row per evaluation: step, steps/s, every metric
@@ -34,7 +35,17 @@ import time
 import jax
 
 from hrp4_mjx.compat import install_brax_shims
-from hrp4_mjx.env_config import APPROACHES, EnvConfig, make_env_config
+from hrp4_mjx.env_config import APPROACHES, EnvConfig, env_config_from_dict, make_env_config
+from hrp4_mjx.validation import (
+    boolean,
+    half_open_unit,
+    int_at_least,
+    non_negative,
+    one_of,
+    optional,
+    positive,
+    validate,
+)
 
 install_brax_shims()
 
@@ -107,39 +118,11 @@ class TrainConfig:
                                             for k, v in defaults.items()})
 
     def __post_init__(self):
-        if self.preset not in PRESETS:
-            raise ValueError(f"unknown preset {self.preset!r}; choose one of {list(PRESETS)}")
-        for name in ("num_envs", "num_timesteps", "num_minibatches", "batch_size", "num_eval_envs"):
-            v = getattr(self, name)
-            if v is not None and (not isinstance(v, int) or v < 1):
-                raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {v!r}")
-        for name in ("learning_rate", "clipping_epsilon", "reward_scaling"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"TrainConfig.{name} must be a finite number > 0, got {v!r}")
-        for name in ("discounting", "gae_lambda"):
-            if not 0.0 < getattr(self, name) <= 1.0:
-                raise ValueError(f"TrainConfig.{name} must be in (0, 1], got {getattr(self, name)!r}")
-        if self.entropy_cost < 0:
-            raise ValueError(f"TrainConfig.entropy_cost must be >= 0, got {self.entropy_cost!r}")
-        every = self.training_metrics_steps
-        if every is not None and (not isinstance(every, int) or isinstance(every, bool) or every < 1):
-            raise ValueError(f"TrainConfig.training_metrics_steps must be None or an int >= 1, "
-                             f"got {self.training_metrics_steps!r}")
-        budget = self.max_train_s
-        if budget is not None and (isinstance(budget, bool) or not (
-                isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0)):
-            raise ValueError(f"TrainConfig.max_train_s must be None or a finite number > 0 (seconds), "
-                             f"got {self.max_train_s!r}")
-        for name in ("normalize_observations", "log_training_metrics", "zero_action_layer", "run_evals"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"TrainConfig.{name} must be True or False, got {getattr(self, name)!r}")
-        for name in ("num_updates_per_batch", "unroll_length", "num_evals"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {getattr(self, name)!r}")
+        validate(self, _TRAIN_RULES)
         self.env_config()  # validates the env overrides too
 
     def env_config(self) -> EnvConfig:
+        """The preset's EnvConfig with env_overrides (flat keys, routed to their sub-configs)."""
         return make_env_config(self.preset, **dict(self.env_overrides))
 
     def check_batch(self, devices: int) -> None:
@@ -155,6 +138,21 @@ class TrainConfig:
                              f"divisible by num_envs = {c.num_envs}")
 
 
+_TRAIN_RULES = {
+    "preset": one_of(PRESETS),
+    **{name: optional(int_at_least(1), "the device's default")
+       for name in ("num_envs", "num_timesteps", "num_minibatches", "batch_size", "num_eval_envs")},
+    **{name: positive for name in ("learning_rate", "clipping_epsilon", "reward_scaling")},
+    **{name: half_open_unit for name in ("discounting", "gae_lambda")},
+    "entropy_cost": non_negative,
+    "training_metrics_steps": optional(int_at_least(1), "every PPO step"),
+    "max_train_s": optional(positive, "no budget"),
+    **{name: boolean for name in ("normalize_observations", "log_training_metrics", "zero_action_layer",
+                                  "run_evals")},
+    **{name: int_at_least(1) for name in ("num_updates_per_batch", "unroll_length", "num_evals")},
+}
+
+
 def network_factory(env_cfg: EnvConfig, zero_action_layer: bool = False):
     """The report's networks: policy and value MLPs 2x64 tanh, no bias on the action layer;
     the hybrid Gaussian-Bernoulli head when the env has the gate. zero_action_layer only
@@ -163,7 +161,7 @@ def network_factory(env_cfg: EnvConfig, zero_action_layer: bool = False):
 
     from hrp4_mjx import policy
 
-    make = policy.make_hybrid_ppo_networks if env_cfg.gate else policy.make_standard_ppo_networks
+    make = policy.make_hybrid_ppo_networks if env_cfg.action.gate else policy.make_standard_ppo_networks
     return functools.partial(make, zero_action_layer=True) if zero_action_layer else make
 
 
@@ -320,16 +318,16 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
                          f"num_timesteps = {cfg.num_timesteps}")
     env = eval_env = FootstepEnv(env_cfg)
     resumed_level = None
-    if resume and env_cfg.curriculum:
+    if resume and env_cfg.levels.curriculum:
         resumed_level = last_training_level(run_dir)
         if resumed_level is None:
             print(f"[train] --resume: no training level logged in {run_dir}/train_metrics.csv; "
-                  f"the training envs restart at start_level = {env_cfg.start_level}", file=sys.stderr)
+                  f"the training envs restart at start_level = {env_cfg.levels.start_level}", file=sys.stderr)
         else:
-            resumed_level = min(max(resumed_level, 0), env_cfg.max_level)
+            resumed_level = min(max(resumed_level, 0), env_cfg.levels.max_level)
             # same robot, controller and plan pool (so the same nominal L_des, whose
             # rollouts are not redone): only the curriculum's starting level differs
-            env = FootstepEnv(dataclasses.replace(env_cfg, start_level=resumed_level),
+            env = FootstepEnv(env_cfg.replace(start_level=resumed_level),
                               controller=eval_env.ctrl,
                               desired_angular_momentum=eval_env.desired_angular_momentum)
     logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress, max_train_s=cfg.max_train_s)
@@ -432,7 +430,8 @@ def load_networks(run_dir: str):
     """(env_cfg, networks, params, step) from a run's newest checkpoint.
 
     brax 0.14.2's `checkpoint.load_policy` fails for stock configs, so the networks are
-    rebuilt from the run's config.json with the same factory, and the parameters
+    rebuilt from the run's config.json (its env config nested, or flat as run folders
+    written before the sub-configs have it) with the same factory, and the parameters
     (normalizer, policy, value) are restored with orbax through brax's `checkpoint.load`.
     """
     run_dir = os.path.abspath(run_dir)  # orbax restores only from absolute paths
@@ -441,7 +440,7 @@ def load_networks(run_dir: str):
         raise ValueError(f"no checkpoint under {run_dir}/checkpoints")
     with open(os.path.join(run_dir, "config.json")) as f:
         saved = json.load(f)
-    env_cfg = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved["env"].items()})
+    env_cfg = env_config_from_dict(saved["env"])  # nested, or flat (run folders before the split)
     from hrp4_mjx.env import FootstepEnv
 
     env = FootstepEnv.sizes_only(env_cfg)

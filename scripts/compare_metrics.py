@@ -11,6 +11,12 @@ time / sps / elapsed / eta / compile, or ending in per_s), and so are the device
 the platform, and strings that are paths. A file present in only one tree is a
 difference.
 
+A run folder's config.json holds its env config flat ({"env": {"xi": ...}}, run folders
+written before EnvConfig's sub-configs) or nested by sub-config ({"env": {"action":
+{"xi": ...}}}): its "env" entry is compared by leaf field name (the nested form
+flattened), so the two forms compare equal when every field's value is; the summary says
+how many config.json files were flattened.
+
 Prints each difference as `file: key: before -> after`, then a summary; exit status 0
 when nothing differs, 1 otherwise, 2 on bad arguments.
 """
@@ -49,7 +55,7 @@ class Comparison:
     def __init__(self, rtol: float, atol: float):
         self.rtol, self.atol = rtol, atol
         self.diffs: list[str] = []
-        self.exact = self.close = self.skipped = 0
+        self.exact = self.close = self.skipped = self.flattened = 0
 
     def numbers(self, where: str, a: float, b: float):
         if (math.isnan(a) and math.isnan(b)) or a == b:
@@ -100,7 +106,24 @@ class Comparison:
             a = json.load(f)
         with open(path_b) as f:
             b = json.load(f)
+        if os.path.basename(name) == "config.json":
+            a, b = self.flat_env(name, a), self.flat_env(name, b)
         self.values(name, "", a, b)
+
+    def flat_env(self, name: str, config):
+        """config.json with its "env" entry by leaf field name (a nested sub-config's
+        fields lifted to the top; a field name found twice is a difference)."""
+        env = config.get("env") if isinstance(config, dict) else None
+        if not isinstance(env, dict) or not any(isinstance(v, dict) for v in env.values()):
+            return config
+        flat = {}
+        for key, value in env.items():
+            for k, v in (value.items() if isinstance(value, dict) else [(key, value)]):
+                if k in flat:
+                    self.diffs.append(f"{name}: env/{k}: found twice when flattening the nested env config")
+                flat[k] = v
+        self.flattened += 1
+        return {**config, "env": flat}
 
     def csv_file(self, name: str, path_a: str, path_b: str):
         with open(path_a, newline="") as f:
@@ -162,7 +185,9 @@ def main(argv=None) -> int:
         print(line)
     print(f"{len(common)} files ({', '.join(common)}): {cmp.exact} values identical, {cmp.close} within "
           f"rtol {args.rtol:g} / atol {args.atol:g}, {len(cmp.diffs)} differ; {cmp.skipped} wall-clock / "
-          f"machine / path values not compared")
+          f"machine / path values not compared"
+          + (f"; {cmp.flattened} nested config.json env config(s) compared by leaf field name"
+             if cmp.flattened else ""))
     return 1 if cmp.diffs else 0
 
 

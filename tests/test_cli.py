@@ -216,17 +216,31 @@ def test_list_keys_prints_every_set_key_with_type_and_default(capsys):
     import dataclasses
 
     from hrp4_mjx import training
-    from hrp4_mjx.env_config import EnvConfig
+    from hrp4_mjx.env_config import FIELD_SECTION, SECTIONS
 
-    def listed(argv):
+    def listed(argv, groups=None):
         assert train_cli.main(argv) == 0
-        return {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()
-                if line.startswith("  ")}
+        out, group = {}, None
+        for line in capsys.readouterr().out.splitlines():
+            if line.startswith("  "):
+                out[line.split()[0]] = line.split()[1:]
+                if groups is not None:
+                    groups[line.split()[0]] = group
+            else:
+                group = line
+        return out
 
-    rows = listed(["--list-keys"])
-    keys = {f.name for f in dataclasses.fields(training.TrainConfig)} - set(train_cli.FLAG_KEYS)
-    keys |= {f.name for f in dataclasses.fields(EnvConfig)}
+    groups = {}
+    rows = listed(["--list-keys"], groups)
+    train_keys = {f.name for f in dataclasses.fields(training.TrainConfig)}
+    assert not train_keys & set(FIELD_SECTION)  # --set routes a key to one config only
+    keys = (train_keys - set(train_cli.FLAG_KEYS)) | set(FIELD_SECTION)  # EnvConfig's flat keys
     assert set(rows) == keys
+    # EnvConfig's keys grouped by sub-config
+    for key, section in FIELD_SECTION.items():
+        assert groups[key] == ("EnvConfig:" if section is None else
+                               f"EnvConfig.{section} ({SECTIONS[section].__name__}):"), key
+    assert groups["learning_rate"] == "TrainConfig:"
     assert rows["learning_rate"] == ["float", "0.001"]
     assert rows["xi"] == ["float", "0.9"]  # under the default preset, approach3
     assert rows["push_force_max"] == ["float", "150.0"]
@@ -240,12 +254,37 @@ def test_list_keys_prints_every_set_key_with_type_and_default(capsys):
     ("seed=1", "--seed"),
     ("preset=hybrid", "--preset"),
     ("lerning_rate=1e-3", "learning_rate"),
+    ("start_levle=5", "start_level"),
+    ("action=1", "not a TrainConfig or EnvConfig key"),  # a sub-config is not a --set key
+    ("xi=1.5", "ActionConfig.xi = 1.5: must be in [0, 1]"),
     ("novalue", "KEY=VALUE"),
 ])
 def test_train_set_names_the_right_flag(tmp_path, capsys, item, needle):
     assert train_cli.main(["--out", str(tmp_path / "run"), "--set", item]) == 2
     assert needle in _err_line(capsys)
     assert not (tmp_path / "run").exists()
+
+
+def test_train_set_routes_flat_env_keys_to_their_sub_configs(tmp_path, capsys, monkeypatch):
+    from hrp4_mjx import training
+
+    seen = {}
+
+    def train(cfg, out, resume=False):
+        seen["cfg"] = cfg
+        return None, None, {"trained": True}
+    monkeypatch.setattr(training, "train", train)
+    assert train_cli.main(["--out", str(tmp_path / "run"), "--preset", "hybrid", "--set", "start_level=5",
+                           "--set", "xi=0.25", "--set", "eval_plan=straight", "--set", "frame_stack=2",
+                           "--set", "learning_rate=0.002"]) == 0
+    capsys.readouterr()
+    cfg = seen["cfg"]
+    assert cfg.learning_rate == 0.002
+    assert cfg.env_overrides == (("eval_plan", "straight"), ("frame_stack", 2), ("start_level", 5),
+                                 ("xi", 0.25))  # flat in TrainConfig (and its config.json)
+    env = cfg.env_config()
+    assert (env.levels.start_level, env.action.xi, env.action.gate) == (5, 0.25, True)
+    assert (env.evaluation.eval_plan, env.observation.frame_stack) == ("straight", 2)
 
 
 def _fake_run(root, step=100, preset="approach3"):

@@ -87,16 +87,16 @@ def test_zero_action_straight_completes_with_end_bonus(env, single):
             break
     assert float(state.done) == 1.0 and float(state.info["truncation"]) == 1.0
     assert float(state.metrics["plan_completed"]) == 1.0
-    assert float(state.metrics["reward/checkpoint"]) >= env.cfg.end_of_plan_bonus
+    assert float(state.metrics["reward/checkpoint"]) >= env.cfg.reward.end_of_plan_bonus
     assert all(float(state.metrics[f"termination/{r}"]) == 0.0 for r in
                ("mpc_inaccurate", "mpc_max_iters", "id_infeasible", "feet_collision", "fall", "nonfinite"))
     # step index 17 starts after the first step (initial double support) and 16 more
     # footsteps of ss + ds ticks; K ticks per agent step
     c = env.ctrl.cfg
-    expected = (c.first_step_ticks + 16 * (c.ss_ticks + c.ds_ticks)) / env.cfg.ticks_per_step
+    expected = (c.first_step_ticks + 16 * (c.ss_ticks + c.ds_ticks)) / env.cfg.action.ticks_per_step
     assert expected <= steps <= expected + 2
     # after the reset the curriculum kept its experience (+2 for a completed plan)
-    assert int(state.pipeline_state.curriculum.experience) == env.cfg.experience_completed
+    assert int(state.pipeline_state.curriculum.experience) == env.cfg.levels.experience_completed
     assert total > 0
 
 
@@ -174,7 +174,8 @@ def test_env_defaults_are_the_reports_physics(env):
     an ID that knows the slope; a controller of another timing is refused."""
     from hrp4_mjx import controller as ctl
 
-    assert env.cfg.push_ticks == 1 and not env.cfg.terminate_on_mpc_failure and env.cfg.id_knows_slope
+    assert env.cfg.disturbance.push_ticks == 1 and env.cfg.id_knows_slope
+    assert not env.cfg.reward.terminate_on_mpc_failure
     c = env.ctrl.cfg
     assert (c.ss_ticks, c.ds_ticks, c.horizon, c.first_step_ticks) == (40, 30, 150, 140)
     with pytest.raises(ValueError, match="step_timing"):
@@ -279,12 +280,13 @@ def test_one_termination_table():
     assert REASONS == tuple(t.name for t in TERMINATIONS)
     assert [k for k in METRIC_NAMES if k.startswith("termination/")] == [f"termination/{r}" for r in REASONS]
     np.testing.assert_allclose(np.asarray(terminations.penalties(cfg)),
-                               [cfg.terminated_penalty * getattr(cfg, t.penalty_field) for t in TERMINATIONS])
+                               [cfg.reward.terminated_penalty * getattr(cfg.reward, t.penalty_field)
+                                for t in TERMINATIONS])
     for t in TERMINATIONS:
         inputs = {r: jnp.asarray(r == t.name) for r in REASONS}
         assert bool(terminations.terminated(inputs))
         assert float(rewards.state_reward(cfg, inputs)) == pytest.approx(
-            cfg.terminated_penalty * getattr(cfg, t.penalty_field))
+            cfg.reward.terminated_penalty * getattr(cfg.reward, t.penalty_field))
     assert not bool(terminations.terminated({r: jnp.asarray(False) for r in REASONS}))
 
 

@@ -43,6 +43,32 @@ def test_slope_directions_follow_tilted_gravity():
         evaluate.slope_for_direction("up", 0.1)
 
 
+def test_an_evaluation_keeps_what_the_agent_is():
+    """robot, step timing, the action and observation sub-configs (and approach 4's reward
+    switch) come from the agent's config; everything else from the defaults and the
+    scenario; explicit overrides win over both."""
+    import dataclasses
+
+    from hrp4_mjx.env_config import CurriculumConfig, RewardConfig
+
+    own = make_env_config("approach4_L", frame_stack=3, xi=0.5, ticks_per_step=5, collision_box_x=0.3,
+                          collision_box_y=0.2, anti_collision=True, use_ang_mom_reward=False,
+                          step_timing="reference", push_probability=0.5, start_level=3, w_height=7.0,
+                          residual_window=9, max_agent_steps=77)
+    agent = evaluate.Agent(name="own", env_cfg=own, act=None)
+    cfg = evaluate.scenario_env_config(agent, "sim1", frame_stack=2)
+    assert cfg.action == own.action  # anti_collision included (before: the default, unless the scenario's)
+    assert cfg.observation == dataclasses.replace(own.observation, frame_stack=2)
+    assert (cfg.robot, cfg.step_timing) == (own.robot, "reference")
+    assert cfg.reward == RewardConfig(use_ang_mom_reward=False)  # only the switch, not w_height
+    assert cfg.levels == CurriculumConfig(curriculum=False, start_level=30)
+    assert cfg.disturbance.push_probability == 0.03 and cfg.evaluation.eval_plan == "straight"
+    assert cfg.residual.residual_window == 5 and cfg.max_agent_steps == 1000
+    default = evaluate.nominal_agent("hybrid")
+    assert evaluate.scenario_env_config(default, "sim5_pushes").action.anti_collision  # the scenario's
+    assert evaluate.agent_env_config(default, xi=0.1).action.xi == 0.1
+
+
 def _forward_agent(value=0.25):
     """A constant action: every footstep from the next on displaced forward."""
     base = evaluate.nominal_agent()
@@ -95,7 +121,7 @@ def test_residual_observer_flags_the_push_and_stays_quiet_otherwise(episodes):
     res, m = episodes
     det = res["detect"]
     assert det["pushes"].tolist() == [0, 1, 0]
-    window = make_env_config().residual_window
+    window = make_env_config().residual.residual_window
     # ep 1: the 400 N push is flagged, no earlier than the window allows
     assert det["detected"][1] == 1
     assert window - 1 <= det["delay_sum"][1] <= 30

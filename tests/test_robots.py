@@ -140,10 +140,10 @@ def test_env_takes_the_robot_and_its_sole_box(talos):
 
     cfg = make_env_config(robot="talos")
     env = HRP4Env(cfg, controller=make_env_controller(cfg, talos))
-    assert (env.cfg.collision_box_x, env.cfg.collision_box_y) == (0.20, 0.17)
+    assert (env.cfg.action.collision_box_x, env.cfg.action.collision_box_y) == (0.20, 0.17)
     assert env.ctrl.robot.name == "talos"
     hrp4 = HRP4Env(make_env_config())
-    assert (hrp4.cfg.collision_box_x, hrp4.cfg.collision_box_y) == (0.25, 0.17)
+    assert (hrp4.cfg.action.collision_box_x, hrp4.cfg.action.collision_box_y) == (0.25, 0.17)
     with pytest.raises(ValueError, match="talos"):
         HRP4Env(make_env_config(), controller=ctl.make_controller(talos))
     with pytest.raises(ValueError, match="collision_box_x"):

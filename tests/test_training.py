@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from hrp4_mjx import training
+from hrp4_mjx.env_config import env_config_from_dict, make_env_config
 
 TINY = dict(num_envs=4, batch_size=4, num_minibatches=2, unroll_length=5, num_updates_per_batch=1,
             num_evals=3, num_eval_envs=2)
@@ -34,7 +35,10 @@ def test_run_folder_and_checkpoints(standard_run):
     run, _, _, summary = standard_run
     with open(os.path.join(run, "config.json")) as f:
         cfg = json.load(f)
-    assert cfg["train"]["preset"] == "approach3" and cfg["env"]["xi"] == 0.9
+    # the env config nested by sub-config
+    assert cfg["train"]["preset"] == "approach3" and cfg["env"]["action"]["xi"] == 0.9
+    assert cfg["env"]["disturbance"]["disturbances"] is False and cfg["env"]["max_agent_steps"] == 60
+    assert env_config_from_dict(cfg["env"]) == _cfg("approach3", 200).env_config()
     ckpts = sorted(os.listdir(os.path.join(run, "checkpoints")))
     assert len(ckpts) >= 2 and all(c.isdigit() for c in ckpts)
     assert int(ckpts[-1]) >= 200
@@ -72,6 +76,53 @@ def test_csv_rows_with_new_columns_keep_every_value(tmp_path):
         assert list(csv.DictReader(f))[-1]["new"] == "1.0"
 
 
+def test_load_networks_reads_nested_and_flat_config_json(tmp_path):
+    """config.json's env config nested (train() writes it so) or flat (run folders written
+    before the sub-configs): load_networks rebuilds the same config and networks. One
+    checkpoint of freshly initialised networks, no PPO."""
+    import dataclasses
+    import shutil
+
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from hrp4_mjx.env import FootstepEnv
+
+    want = make_env_config("hybrid", xi=0.5, frame_stack=2, training_plans=("spot",))
+    sizes = FootstepEnv.sizes_only(want)
+    assert sizes == {"observation_size": 54, "action_size": 4}
+    nets = training.network_factory(want)(sizes["observation_size"], sizes["action_size"],
+                                          preprocess_observations_fn=running_statistics.normalize)
+    key = jax.random.PRNGKey(3)
+    params = (running_statistics.init_state(specs.Array((sizes["observation_size"],), jnp.float32)),
+              nets.policy_network.init(key), nets.value_network.init(key))
+    first = tmp_path / "first"
+    training.save_checkpoint(str(first / "checkpoints"), 7, params)
+    forms = {
+        "nested": json.loads(json.dumps(dataclasses.asdict(want))),
+        "flat": json.loads(json.dumps(want.flat())),
+        "small_flat": {"robot": "hrp4", "xi": 0.5, "gate": True, "frame_stack": 2,
+                       "training_plans": ["spot"]},
+        "small_nested": {"action": {"xi": 0.5, "gate": True}, "observation": {"frame_stack": 2},
+                         "levels": {"training_plans": ["spot"]}},
+    }
+    obs = jax.random.normal(jax.random.PRNGKey(4), (3, sizes["observation_size"]))
+    actions = {}
+    for name, env in forms.items():
+        run = tmp_path / name
+        if not run.exists():
+            shutil.copytree(first, run)
+        with open(run / "config.json", "w") as f:
+            json.dump({"train": {"preset": "hybrid", "normalize_observations": True}, "env": env}, f)
+        env_cfg, networks, restored, step = training.load_networks(str(run))
+        assert env_cfg == want and step == 7, name
+        policy = ppo_networks.make_inference_fn(networks)(restored, deterministic=True)
+        actions[name] = np.asarray(policy(obs, key)[0])
+        assert actions[name].shape == (3, 4)
+    for name in forms:
+        np.testing.assert_array_equal(actions[name], actions["nested"])
+
+
 def test_resume_starts_training_envs_at_the_logged_level(tmp_path, monkeypatch):
     """The env handed to PPO for training starts at the last logged level, the evaluation
     env at the config's start_level (no PPO is run: _run_ppo is intercepted)."""
@@ -87,7 +138,7 @@ def test_resume_starts_training_envs_at_the_logged_level(tmp_path, monkeypatch):
         pass
 
     def fake_run_ppo(cfg, env, eval_env, *args):
-        seen.update(train=env.cfg.start_level, eval=eval_env.cfg.start_level)
+        seen.update(train=env.cfg.levels.start_level, eval=eval_env.cfg.levels.start_level)
         raise Stop
 
     monkeypatch.setattr(training, "_run_ppo", fake_run_ppo)
@@ -172,10 +223,23 @@ def test_bad_config_fails_before_compiling():
     # several devices: each takes batch_size / devices samples of every minibatch
     with pytest.raises(ValueError, match="batch_size = 1 must be divisible by the 2"):
         training.TrainConfig(num_envs=2, batch_size=1, num_minibatches=2).check_batch(2)
-    with pytest.raises(ValueError, match="zero_action_layer must be True or False, got 'yes'"):
+    with pytest.raises(ValueError, match="TrainConfig.zero_action_layer = 'yes': must be True or False"):
         training.TrainConfig(zero_action_layer="yes")
-    with pytest.raises(ValueError, match="run_evals must be True or False, got 0"):
+    with pytest.raises(ValueError, match="TrainConfig.run_evals = 0: must be True or False"):
         training.TrainConfig(run_evals=0)
+    with pytest.raises(ValueError, match="TrainConfig.preset = 'approach7': choose one of"):
+        training.TrainConfig(preset="approach7")
+    with pytest.raises(ValueError, match=r"TrainConfig.num_envs = 0: must be None \(the device's default\) "
+                                         "or an int >= 1"):
+        training.TrainConfig(num_envs=0)
+    with pytest.raises(ValueError, match=r"TrainConfig.gae_lambda = 0.0: must be in \(0, 1\]"):
+        training.TrainConfig(gae_lambda=0.0)
+    with pytest.raises(ValueError, match="TrainConfig.entropy_cost = -1: must be a finite number >= 0"):
+        training.TrainConfig(entropy_cost=-1)
+    with pytest.raises(ValueError, match="TrainConfig.unroll_length = 0: must be an int >= 1"):
+        training.TrainConfig(unroll_length=0)
+    with pytest.raises(ValueError, match=r"ActionConfig.xi = 2.0: must be in \[0, 1\]"):
+        training.TrainConfig(env_overrides=(("xi", 2.0),))
 
 
 def test_time_budget_stops_cleanly_at_an_evaluation(tmp_path):
@@ -212,9 +276,9 @@ def test_without_evaluations_the_run_checkpoints_and_stops_on_budget(tmp_path):
 
 
 def test_bad_time_budget_is_rejected():
-    with pytest.raises(ValueError, match="max_train_s"):
+    with pytest.raises(ValueError, match=r"TrainConfig.max_train_s = -5: must be None \(no budget\)"):
         training.TrainConfig(max_train_s=-5)
-    with pytest.raises(ValueError, match="max_train_s"):
+    with pytest.raises(ValueError, match="TrainConfig.max_train_s = True"):
         training.TrainConfig(max_train_s=True)
-    with pytest.raises(ValueError, match="training_metrics_steps"):
+    with pytest.raises(ValueError, match="TrainConfig.training_metrics_steps = 0"):
         training.TrainConfig(training_metrics_steps=0)

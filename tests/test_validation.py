@@ -7,6 +7,7 @@ import pytest
 
 from hrp4_mjx import validation as v
 from hrp4_mjx.config import ControllerConfig
+from hrp4_mjx.env_config import ActionConfig, DisturbanceConfig, EnvConfig, make_env_config
 from hrp4_mjx.oracle_config import SearchConfig
 
 
@@ -41,6 +42,12 @@ def test_rules_accept_and_reject_by_hand(rule, good, bad):
     (lambda: SearchConfig(candidates=0), "SearchConfig.candidates = 0: must be an int >= 1"),
     (lambda: SearchConfig(max_s=-5), r"SearchConfig.max_s = -5: must be None \(no budget\)"),
     (lambda: SearchConfig(strategy="cem"), "SearchConfig.strategy = 'cem': choose one of"),
+    # EnvConfig's sub-configs (more in test_env_config.py), flat keys routed to them
+    (lambda: ActionConfig(xi=1.5), r"ActionConfig.xi = 1.5: must be in \[0, 1\]"),
+    (lambda: make_env_config(xi=1.5), r"ActionConfig.xi = 1.5: must be in \[0, 1\]"),
+    (lambda: DisturbanceConfig(slope_min=0.2),
+     "DisturbanceConfig.slope_min = 0.2: must be <= slope_max = 0.12"),
+    (lambda: EnvConfig(id_knows_slope="yes"), "EnvConfig.id_knows_slope = 'yes': must be True or False"),
 ])
 def test_configs_name_the_bad_value(make, message):
     with pytest.raises(ValueError, match=message):
@@ -50,3 +57,4 @@ def test_configs_name_the_bad_value(make, message):
 def test_defaults_are_valid():
     ControllerConfig()
     SearchConfig()
+    EnvConfig()

@@ -1,6 +1,7 @@
 """python -m train --preset approach3 --out runs/a3 [--num-envs N] [--timesteps T] [--seed S]
 [--resume] [--set key=value ...] (EnvConfig keys, or PPO keys of TrainConfig; --list-keys
-lists them with their types and defaults).
+lists them with their types and defaults, EnvConfig's by sub-config). EnvConfig keys are
+flat field names (`--set start_level=5`), routed to their sub-config (EnvConfig.levels).
 
 Thin: flags -> TrainConfig -> hrp4_mjx.training.train -> run folder. jax, brax and mujoco
 are imported only once the flags are checked (--help and flag errors are instant).
@@ -104,22 +105,29 @@ def _quiet_mjx_import() -> None:
 
 
 def list_keys(preset: str) -> str:
-    """Every --set key: name, type and default (EnvConfig's under `preset`'s overrides)."""
+    """Every --set key: name, type and default (EnvConfig's under `preset`'s overrides),
+    EnvConfig's grouped by sub-config."""
     _quiet_mjx_import()
     from hrp4_mjx import training
-    from hrp4_mjx.env_config import EnvConfig, make_env_config
+    from hrp4_mjx.env_config import SECTIONS, EnvConfig, make_env_config
 
     env_cfg = make_env_config(preset)
     rows = [("TrainConfig", f.name, str(f.type), repr(f.default))
             for f in dataclasses.fields(training.TrainConfig) if f.name not in FLAG_KEYS]
+    groups = {"TrainConfig": "TrainConfig:", "EnvConfig": "EnvConfig:"}
     rows += [("EnvConfig", f.name, str(f.type), repr(getattr(env_cfg, f.name)))
-             for f in dataclasses.fields(EnvConfig)]
+             for f in dataclasses.fields(EnvConfig) if f.name not in SECTIONS]
+    for section, cls in SECTIONS.items():
+        groups[section] = f"EnvConfig.{section} ({cls.__name__}):"
+        rows += [(section, f.name, str(f.type), repr(getattr(getattr(env_cfg, section), f.name)))
+                 for f in dataclasses.fields(cls)]
     width = max(len(r[1]) for r in rows)
     type_width = max(len(r[2]) for r in rows)
     lines = [f"--set KEY=VALUE keys (defaults under --preset {preset}; None in TrainConfig = the "
-             "device's default, see hrp4_mjx/training.py)"]
-    for group in ("TrainConfig", "EnvConfig"):
-        lines.append(f"{group}:")
+             "device's default, see hrp4_mjx/training.py; EnvConfig keys are flat: --set xi=0.5 "
+             "sets EnvConfig.action.xi)"]
+    for group, title in groups.items():
+        lines.append(title)
         lines += [f"  {name:<{width}}  {typ:<{type_width}}  {default}"
                   for g, name, typ, default in rows if g == group]
     lines.append("set with flags, not --set: " + ", ".join(f"{k} ({v})" for k, v in FLAG_KEYS.items()
@@ -210,10 +218,10 @@ def main(argv=None) -> int:
         if args.distributed:  # before anything touches a device
             jax.distributed.initialize()
         from hrp4_mjx import training
-        from hrp4_mjx.env_config import EnvConfig
+        from hrp4_mjx.env_config import FIELD_SECTION
 
         train_fields = {f.name for f in dataclasses.fields(training.TrainConfig)}
-        env_fields = {f.name for f in dataclasses.fields(EnvConfig)}
+        env_fields = set(FIELD_SECTION)  # flat keys, routed to their sub-configs by make_env_config
         train_kw, env_kw = split_sets(args.set, train_fields, env_fields)
         cfg = training.TrainConfig(preset=args.preset, num_envs=args.num_envs, num_timesteps=args.timesteps,
                                    seed=args.seed, env_overrides=tuple(sorted(env_kw.items())), **train_kw)
