@@ -125,18 +125,17 @@ def _floats3(text: str):
 
 
 def cmd_walk(args) -> int:
-    from eval import plots
-    from hrp4_mjx import controller as ctl
-    from hrp4_mjx import walk
-    from hrp4_mjx.robot import load_robot
+    from hrp4_mjx.control import controller as ctl
+    from hrp4_mjx.control.robot import load_robot
+    from hrp4_mjx.harness import plots, walk
 
     opts = walk.WalkOptions(plan=args.plan, num_envs=args.num_envs, slope_x_deg=args.slope_x_deg,
                             slope_y_deg=args.slope_y_deg, push_body=args.push_body,
                             push_force=args.push_force, push_tick=args.push_tick,
                             push_ticks=args.push_ticks, settle_ticks=args.settle_ticks,
                             id_knows_slope=not args.blind_id)
-    from hrp4_mjx import disturbances
-    from hrp4_mjx.plan import check_plan_rows
+    from hrp4_mjx.control import disturbances
+    from hrp4_mjx.control.plan import check_plan_rows
 
     check_plan_rows(opts.plan)  # names, shapes, finite values, speed bounds
     robot = load_robot(args.robot)
@@ -169,8 +168,8 @@ def cmd_walk(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from hrp4_mjx import bench
-    from hrp4_mjx.robots import robot_spec
+    from hrp4_mjx.control.robots import robot_spec
+    from hrp4_mjx.harness import bench
 
     robot_spec(args.robot)  # before --out is created
     os.makedirs(args.out, exist_ok=True)
@@ -187,7 +186,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_bench_env(args) -> int:
-    from hrp4_mjx import bench
+    from hrp4_mjx.harness import bench
 
     os.makedirs(args.out, exist_ok=True)
 
@@ -228,7 +227,7 @@ def _float_grid(text: str):
 
 
 def _agent(checkpoint, flag="--checkpoint"):
-    from hrp4_mjx import evaluate
+    from hrp4_mjx.harness import evaluate
 
     if checkpoint is None:
         return evaluate.nominal_agent()
@@ -241,55 +240,31 @@ def _log(s):
     print(s, file=sys.stderr, flush=True)
 
 
-def _write_json(path, obj):
-    with open(path, "w") as f:
-        json.dump(obj, f, indent=2)
 
 
-def _save_sweeps(out: str, kind: str, sweeps: list, title: str) -> str:
-    """sweep_<kind>.json and its polygon plot sweep_<kind>.png in out; returns the plot's name."""
-    from eval import plots
-
-    _write_json(os.path.join(out, f"sweep_{kind}.json"), sweeps)
-    plots.plot_sweep_polygon(os.path.join(out, f"sweep_{kind}.png"), sweeps, title=title)
-    return f"sweep_{kind}.png"
 
 
-def scenario_outputs(agent, scenario, episodes, out, seed=0, residual_gate=False, record=1):
-    """Runs a scenario and writes metrics.json + the report's plots into `out`."""
-    from eval import plots
-    from hrp4_mjx import evaluate
-
-    os.makedirs(out, exist_ok=True)
-    metrics, res = evaluate.run_scenario(agent, scenario, episodes, seed=seed, record=record,
-                                         residual_gate=residual_gate, log=_log)
-    _write_json(os.path.join(out, "metrics.json"), metrics)
-    title = f"{scenario}, {agent.name}, episode 0 ({'success' if res['success'][0] else 'failed'})"
-    plots.plot_scenario_footsteps(os.path.join(out, "footsteps.png"), res, 0, title=title,
-                                  sole_size=res["env"].ctrl.robot.sole_size)
-    dt_step = res["env"].cfg.action.ticks_per_step * res["env"].ctrl.cfg.dt_s
-    plots.plot_time_series(os.path.join(out, "time_series.png"), res, 0, dt_step=dt_step,
-                           threshold=res["env"].cfg.residual.residual_threshold, title=title)
-    return metrics, res
 
 
 def cmd_scenario(args) -> int:
+    from hrp4_mjx.harness import report
+
     agent = _agent(args.checkpoint)
-    metrics, _ = scenario_outputs(agent, args.scenario, args.episodes, args.out, seed=args.seed,
-                                  residual_gate=args.residual_gate)
+    metrics, _ = report.scenario_outputs(agent, args.scenario, args.episodes, args.out, seed=args.seed,
+                                         residual_gate=args.residual_gate, log=_log)
     print(json.dumps(metrics, indent=2))
     return 0
 
 
 def _check_plan_name(plan: str) -> None:
-    from hrp4_mjx.plan import NAMED_PLANS
+    from hrp4_mjx.control.plan import NAMED_PLANS
 
     if plan not in NAMED_PLANS:
         raise UsageError(f"--plan {plan!r}: unknown plan; choose one of {sorted(NAMED_PLANS)}")
 
 
 def cmd_sweep(args) -> int:
-    from hrp4_mjx import evaluate
+    from hrp4_mjx.harness import evaluate, report
 
     _check_plan_name(args.plan)
     if args.command == "sweep-slope":  # the grids check their values: before --out is created
@@ -312,15 +287,15 @@ def cmd_sweep(args) -> int:
                                      seed=args.seed, log=_log)
         sweeps.append(sw)
     kind = "slope" if args.command == "sweep-slope" else "push"
-    _save_sweeps(args.out, kind, sweeps,
-                 f"maximum {kind} ({args.episodes} episodes per point, plan {args.plan})")
+    report.save_sweeps(args.out, kind, sweeps,
+                       f"maximum {kind} ({args.episodes} episodes per point, plan {args.plan})")
     print(json.dumps([{k: sw[k] for k in ("agent", "limits")} for sw in sweeps], indent=2))
     return 0
 
 
 def cmd_oracle(args) -> int:
-    """Footstep-search oracle on a scenario's episodes or on a sweep's (hrp4_mjx/oracle.py)."""
-    from hrp4_mjx.oracle_config import SearchConfig
+    """Footstep-search oracle on a scenario's episodes or on a sweep's (hrp4_mjx/harness/oracle.py)."""
+    from hrp4_mjx.harness.oracle_config import SearchConfig
 
     # every flag is checked before anything compiles (the search's before jax is imported)
     search = SearchConfig(candidates=args.candidates, rounds=args.rounds, strategy=args.strategy,
@@ -328,7 +303,7 @@ def cmd_oracle(args) -> int:
                           seed=args.search_seed, max_s=args.max_s)
     import numpy as np
 
-    from hrp4_mjx import evaluate, oracle
+    from hrp4_mjx.harness import evaluate, oracle, report
 
     if args.command != "oracle":
         _check_plan_name(args.plan)
@@ -347,13 +322,14 @@ def cmd_oracle(args) -> int:
         summary, sweeps, res = oracle.oracle_sweep(grid, plan=args.plan, seed=args.seed, search=search,
                                                    approach=args.approach, log=_log, **overrides)
     os.makedirs(args.out, exist_ok=True)
-    _write_json(os.path.join(args.out, "oracle.json"), summary)
+    report.write_json(os.path.join(args.out, "oracle.json"), summary)
     # the best sequence found per episode (normalised env actions), to replay or render
     np.savez_compressed(os.path.join(args.out, "best_actions.npz"), actions=res["actions"],
                         oracle_success=res["success"], nominal_success=res["nominal_success"])
     if sweeps is not None:
-        _save_sweeps(args.out, sweeps[0]["kind"], sweeps,
-                     f"oracle vs nominal: maximum {sweeps[0]['kind']} ({args.episodes} episodes per point)")
+        kind = sweeps[0]["kind"]
+        report.save_sweeps(args.out, kind, sweeps,
+                           f"oracle vs nominal: maximum {kind} ({args.episodes} episodes per point)")
     keys = ("scenario", "episodes", "nominal", "oracle", "improved_episodes", "wall_s", "device")
     brief = {k: summary[k] for k in keys}
     if sweeps is not None:
@@ -362,31 +338,12 @@ def cmd_oracle(args) -> int:
     return 0
 
 
-def pushes_from_trace(tr: dict, episode: int, ticks_per_step: int) -> list:
-    """Pushes of a recorded episode as render.py's dicts (start/end tick, point, force)."""
-    import numpy as np
-
-    live = tr["live"][episode].astype(bool)
-    active = tr["push_active"][episode][live].reshape(-1)
-    pushes, t = [], 0
-    while t < len(active):
-        if active[t]:
-            end = t
-            while end < len(active) and active[end]:
-                end += 1
-            k = t // ticks_per_step
-            pushes.append({"start": t, "end": end, "point": np.asarray(tr["push_point"][episode][live][k]),
-                           "force": np.asarray(tr["push_force"][episode][live][k])})
-            t = end
-        else:
-            t += 1
-    return pushes
 
 
 def cmd_render(args) -> int:
     import numpy as np
 
-    from hrp4_mjx import evaluate, render
+    from hrp4_mjx.harness import evaluate, render, report
 
     if args.width % 2 or args.height % 2 or args.width < 2 or args.height < 2:
         raise ValueError(f"--width/--height must be even and >= 2, got {args.width}x{args.height}")
@@ -405,7 +362,7 @@ def cmd_render(args) -> int:
     info = render.render_rollout(env.ctrl.robot.mj_model, np.asarray(qpos), args.out,
                                  planned_footsteps=res["nominal_pose"][0][:n],
                                  actual_footsteps=res["plan_pose"][0][:n],
-                                 pushes=pushes_from_trace(tr, 0, env.cfg.action.ticks_per_step),
+                                 pushes=report.pushes_from_trace(tr, 0, env.cfg.action.ticks_per_step),
                                  com_path=np.asarray(com), frame_stride=args.stride,
                                  width=args.width, height=args.height,
                                  foot_size=env.ctrl.robot.sole_size)
@@ -419,119 +376,27 @@ def cmd_report(args) -> int:
     """Every figure and the comparison table for nominal + the given runs, with an index.
     With --collect, nothing is run: the table and the index are rebuilt from the
     metrics.json / sweep_*.json already under --out (e.g. written by parallel processes)."""
-    if args.collect:
-        rows, sections, sweeps = _collect_report(args.out)
-        table = _write_report(args.out, rows, sections, sweeps)
-        print(table)
-        return 0
-    from hrp4_mjx import evaluate
+    from hrp4_mjx.harness import evaluate, report
 
+    if args.collect:
+        rows, sections, sweeps = report.collect_report(args.out)
+        print(report.write_report(args.out, rows, sections, sweeps))
+        return 0
     runs = [(c, "--checkpoint") for c in args.checkpoint or []] + [(r, "--runs") for r in args.runs or []]
     trained = [_agent(r, flag) for r, flag in runs]  # a bad folder fails before anything runs
     agents = [evaluate.nominal_agent()] + trained
-    os.makedirs(args.out, exist_ok=True)
-    rows, sections = [], []
-    for scenario in args.scenarios:
-        for agent in agents:
-            tag = f"{scenario}_{agent.name.split('@')[0]}"
-            metrics, _ = scenario_outputs(agent, scenario, args.episodes, os.path.join(args.out, tag),
-                                          seed=args.seed)
-            rows.append(metrics)
-            sections.append((tag, metrics))
-    sweeps = {}
-    if args.sweep_episodes > 0:
-        for kind in ("slope", "push"):
-            sweeps[kind] = []
-            for agent in agents:
-                if kind == "slope":
-                    sw = evaluate.sweep_slope(agent, args.angles, args.sweep_episodes, seed=args.seed,
-                                              log=_log)
-                else:
-                    sw = evaluate.sweep_push(agent, args.forces, args.sweep_episodes, seed=args.seed,
-                                             log=_log)
-                sweeps[kind].append(sw)
-        sweeps = {kind: _save_sweeps(args.out, kind, sweeps[kind],
-                                     f"maximum {kind}, {args.sweep_episodes} episodes per point")
-                  for kind in sweeps}
-    print(_write_report(args.out, rows, sections, sweeps))
+    print(report.run_report(agents, args.scenarios, args.episodes, args.out, seed=args.seed,
+                            sweep_episodes=args.sweep_episodes, angles=args.angles, forces=args.forces,
+                            log=_log))
     return 0
 
 
-def _collect_report(out: str):
-    """(rows, sections, sweeps) from the metrics.json and sweep_<kind>.json files under out:
-    sections as (folder relative to out, metrics), in scenario order then agent name."""
-    from hrp4_mjx.scenarios import SCENARIOS
-
-    if not os.path.isdir(out):
-        raise ValueError(f"--collect: {out!r} is not a folder")
-    order = {name: i for i, name in enumerate(SCENARIOS)}
-    found, sweep_lists = [], {"slope": {}, "push": {}}
-    out = os.path.normpath(out)
-    for root, _, files in sorted(os.walk(out)):
-        rel = os.path.relpath(root, out)
-        if "metrics.json" in files:
-            with open(os.path.join(root, "metrics.json")) as f:
-                found.append((rel, json.load(f)))
-        for kind in sweep_lists:
-            # out's own sweep_<kind>.json is this function's merged output: never an input
-            if root != out and f"sweep_{kind}.json" in files:
-                with open(os.path.join(root, f"sweep_{kind}.json")) as f:
-                    for sw in json.load(f):  # one entry per agent; the first found wins
-                        sweep_lists[kind].setdefault(sw["agent"], sw)
-    if not found:
-        raise ValueError(f"--collect: no metrics.json under {out!r}")
-    sweeps = {}
-    for kind, by_agent in sweep_lists.items():
-        if not by_agent:
-            continue
-        merged = sorted(by_agent.values(), key=lambda sw: (sw["agent"] != "nominal", sw["agent"]))
-        per_point = "/".join(str(n) for n in sorted({sw["episodes_per_point"] for sw in merged}))
-        sweeps[kind] = _save_sweeps(out, kind, merged, f"maximum {kind}, {per_point} episodes per point")
-    found.sort(key=lambda t: (order.get(t[1].get("scenario"), len(order)), t[1].get("residual_gate", False),
-                              t[1].get("agent", ""), t[0]))
-    return [m for _, m in found], found, sweeps
 
 
-def _write_report(out: str, rows: list, sections: list, sweeps: dict) -> str:
-    """table.json, table.md and index.html in out; sweeps maps a kind to its figure's path
-    relative to out. Returns the markdown table."""
-    _write_json(os.path.join(out, "table.json"), rows)
-    lines = ["| scenario | agent | episodes | success | 95% CI "
-             "| failed (main reason; an episode can end for two) "
-             "| footstep dev. mean / max (m) | CoM vel. err. (m/s) | interventions / episode | device |",
-             "|---|---|---:|---:|---|---|---|---:|---:|---|"]
-    for m in rows:
-        falls = {k: v for k, v in m["falls_by_reason"].items() if v}
-        main = max(falls, key=falls.get) if falls else "-"
-        lo, hi = m["success_rate_ci95"]
-        agent = m["agent"] + (" (residual-gated)" if m.get("residual_gate") else "")
-        lines.append(f"| {m['scenario']} | {agent} | {m['episodes']} | {100 * m['success_rate']:.1f}% "
-                     f"| {100 * lo:.1f}-{100 * hi:.1f}% | {m['episodes'] - m['successes']} ({main}) "
-                     f"| {m['footstep_deviation_m']['mean']:.3f} / {m['footstep_deviation_m']['max']:.3f} "
-                     f"| {m['com_velocity_error_mps']['mean']:.3f} | {m['interventions_per_episode']:.1f} "
-                     f"| {m.get('device', '-')} |")
-    table = "\n".join(lines)
-    with open(os.path.join(out, "table.md"), "w") as f:
-        f.write(table + "\n")
-    devices = sorted({m.get("device", "-") for m in rows})
-    html = ["<html><head><meta charset='utf-8'><title>hrp4_mjx report</title></head><body>",
-            f"<h1>hrp4_mjx evaluation report</h1><p>device: {', '.join(devices) or '-'}</p>"
-            f"<pre>{table}</pre>"]
-    for kind, path in sweeps.items():
-        html.append(f"<h2>sweep: {kind}</h2><img src='{path}'>")
-    for tag, m in sections:
-        html.append(f"<h2>{tag}: {100 * m['success_rate']:.1f}% success</h2>"
-                    f"<img src='{tag}/footsteps.png' width='48%'>"
-                    f"<img src='{tag}/time_series.png' width='48%'>"
-                    f"<p><a href='{tag}/metrics.json'>metrics.json</a></p>")
-    html.append("</body></html>")
-    with open(os.path.join(out, "index.html"), "w") as f:
-        f.write("\n".join(html))
-    return table
 
 
 def _name_list(text: str):
-    from hrp4_mjx.scenarios import SCENARIOS
+    from hrp4_mjx.harness.scenarios import SCENARIOS
 
     names = [v.strip() for v in text.split(",") if v.strip()]
     bad = [n for n in names if n not in SCENARIOS]
@@ -543,9 +408,9 @@ def _name_list(text: str):
 
 def build_parser() -> argparse.ArgumentParser:
     """Every command's flags. Imports nothing heavy (no jax, no mujoco)."""
-    from hrp4_mjx.env_config import APPROACHES
-    from hrp4_mjx.oracle_config import STRATEGIES, SearchConfig
-    from hrp4_mjx.scenarios import SCENARIOS
+    from hrp4_mjx.harness.oracle_config import STRATEGIES, SearchConfig
+    from hrp4_mjx.harness.scenarios import SCENARIOS
+    from hrp4_mjx.rl.env_config import APPROACHES
 
     scenario_help = " | ".join(SCENARIOS)
     parser = _Parser(prog="python -m eval", description=__doc__, formatter_class=_HelpFormatter)
@@ -572,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("walk", "walk a plan with the nominal controller (no agent)", cmd_walk)
     p.add_argument("--plan", type=_plan_arg, default="straight",
-                   help="plan name (hrp4_mjx.plan.NAMED_PLANS) or JSON list of [vx, vy, omega] "
+                   help="plan name (hrp4_mjx.control.plan.NAMED_PLANS) or JSON list of [vx, vy, omega] "
                         "(|(vx, vy)| <= 1 m/s, |omega| <= 2 rad/s)")
     p.add_argument("--robot", default="hrp4", help="hrp4 | talos")
     p.add_argument("--num-envs", type=int, default=4, help="robots walking the plan in one batch")
@@ -618,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_checkpoints(p, True, "the nominal IS-MPC")
         p.add_argument("--nominal", action="store_true", help="also sweep the nominal IS-MPC")
         p.add_argument("--episodes", type=int, default=16, help="episodes per grid point")
-        p.add_argument("--plan", default="straight", help="plan name (hrp4_mjx.plan.NAMED_PLANS)")
+        p.add_argument("--plan", default="straight", help="plan name (hrp4_mjx.control.plan.NAMED_PLANS)")
         p.add_argument("--seed", type=int, default=0, help="the episodes' seed")
         p.add_argument("--out", required=True, help="folder: sweep_<kind>.json, sweep_<kind>.png")
         if name == "sweep-slope":
@@ -644,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="episodes 0..N-1 (episode e is the scenario command's episode e)")
         else:
             p.add_argument("--episodes", type=int, default=4, help="episodes per grid point")
-            p.add_argument("--plan", default="straight", help="plan name (hrp4_mjx.plan.NAMED_PLANS)")
+            p.add_argument("--plan", default="straight", help="plan name (hrp4_mjx.control.plan.NAMED_PLANS)")
             if name == "oracle-sweep-slope":
                 p.add_argument("--angles", type=_float_grid, default="0:8:0.5",
                                help="degrees >= 0, a,b,c or start:stop:step (inclusive)")
@@ -657,7 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
                                help="agent step of the push")
                 add_push_body(p)
         p.add_argument("--approach", default="approach3", choices=tuple(APPROACHES),
-                       help="action layout searched (hrp4_mjx.env_config.APPROACHES)")
+                       help="action layout searched (hrp4_mjx.rl.env_config.APPROACHES)")
         p.add_argument("--seed", type=int, default=0,
                        help="the episodes' seed (as the scenario / sweep commands)")
         p.add_argument("--candidates", type=int, default=d.candidates,
@@ -723,7 +588,7 @@ def main(argv=None) -> int:
         if getattr(args, "episodes", 1) < 1:
             raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
         if getattr(args, "scenario", None) is not None:
-            from hrp4_mjx.scenarios import SCENARIOS
+            from hrp4_mjx.harness.scenarios import SCENARIOS
 
             if args.scenario not in SCENARIOS:
                 raise UsageError(f"--scenario {args.scenario!r}: choose one of {sorted(SCENARIOS)}")

@@ -12,7 +12,7 @@
   exactly those two lines while `mujoco.mjx.warp` is first imported; anything else that
   import prints (warp installed but broken, another message) still reaches stdout, and
   nothing is raised or swallowed. Import it before the first `mujoco.mjx` import (the
-  command-line entry points and `hrp4_mjx.training` do).
+  command-line entry points and `hrp4_mjx.rl.training` do).
 """
 
 from __future__ import annotations

@@ -38,13 +38,9 @@ CONFIGS = {
 def _env_rollout(name, overrides) -> dict:
     import jax
 
-    from hrp4_mjx.env import wrap_for_training
-    from hrp4_mjx.env_config import make_env_config
-
-    try:
-        from hrp4_mjx.env import FootstepEnv as Env
-    except ImportError:  # before the refactor
-        from hrp4_mjx.env import HRP4Env as Env
+    from hrp4_mjx.rl.env import FootstepEnv as Env
+    from hrp4_mjx.rl.env import wrap_for_training
+    from hrp4_mjx.rl.env_config import make_env_config
     overrides = dict(overrides)
     cfg = make_env_config(overrides.pop("approach", "approach3"), **overrides)
     env = Env(cfg)
@@ -78,7 +74,7 @@ def _env_rollout(name, overrides) -> dict:
 
 
 def _evaluation() -> dict:
-    from hrp4_mjx import evaluate
+    from hrp4_mjx.harness import evaluate
 
     agent = evaluate.nominal_agent()
 
@@ -144,8 +140,8 @@ def main(argv) -> int:
         return 2
     # every module is imported before anything runs, so that a file edited meanwhile is
     # not picked up half-way (the fingerprint is of the code as it was at the start)
-    import hrp4_mjx.env  # noqa: F401
-    import hrp4_mjx.evaluate  # noqa: F401
+    import hrp4_mjx.harness.evaluate  # noqa: F401
+    import hrp4_mjx.rl.env  # noqa: F401
 
     out = {}
     for name, overrides in CONFIGS.items():

@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     if args.job == "table":
         print(tables(args.out))
         return 0
-    from hrp4_mjx import evaluate
+    from hrp4_mjx.harness import evaluate
 
     agent = evaluate.nominal_agent()
     os.makedirs(args.out, exist_ok=True)

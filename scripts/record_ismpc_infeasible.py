@@ -19,9 +19,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from hrp4_mjx import controller as ctl  # noqa: E402
-from hrp4_mjx import disturbances  # noqa: E402
-from hrp4_mjx.robot import load_robot  # noqa: E402
+from hrp4_mjx.control import controller as ctl  # noqa: E402
+from hrp4_mjx.control import disturbances  # noqa: E402
+from hrp4_mjx.control.robot import load_robot  # noqa: E402
 
 PUSH_TICK = 300  # in the first single support after the initial double support (140 ticks)
 TICKS = 460

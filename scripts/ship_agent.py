@@ -22,7 +22,7 @@ KEEP = ("config.json", "summary.json", "metrics.csv", "train_metrics.csv")
 
 def copy_run(run_dir: str, out: str) -> int:
     """Copies KEEP and the newest checkpoint folder; returns its step."""
-    from hrp4_mjx import training
+    from hrp4_mjx.rl import training
 
     found = training.latest_checkpoint(run_dir)
     if found is None:
@@ -43,8 +43,8 @@ def reference_observations(out: str, scenario: str, steps: int, episodes: int = 
     import jax
     import numpy as np
 
-    from hrp4_mjx import evaluate
-    from hrp4_mjx.env import FootstepEnv
+    from hrp4_mjx.harness import evaluate
+    from hrp4_mjx.rl.env import FootstepEnv
 
     agent = evaluate.load_agent(out, deterministic=True)
     env = FootstepEnv(evaluate.scenario_env_config(agent, scenario))

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import sys
 
-from hrp4_mjx import evaluate
+from hrp4_mjx.harness import evaluate
 
 
 def main(episodes: int = 32, levels: str = "0,5,10,15,20",

@@ -1,6 +1,6 @@
 """Float64 reference for the whole-body ID QP: problem builder from C MuJoCo + exact solver.
 
-`make_problems` builds ID problems (the fields of `hrp4_mjx.wbc.IdProblem`, stacked over
+`make_problems` builds ID problems (the fields of `hrp4_mjx.control.wbc.IdProblem`, stacked over
 states, float64 numpy) for HRP-4 states near the walking posture, from C MuJoCo
 (mj_forward, mj_fullM, qfrc_bias, mj_jacSite, mj_jacBody, mj_jacBodyCom).
 

@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from hrp4_mjx import disturbances
-from hrp4_mjx.robot import load_robot
+from hrp4_mjx.control import disturbances
+from hrp4_mjx.control.robot import load_robot
 
 
 def _run(*args):
@@ -215,8 +215,8 @@ def test_help_imports_no_jax_or_mujoco():
 def test_list_keys_prints_every_set_key_with_type_and_default(capsys):
     import dataclasses
 
-    from hrp4_mjx import training
-    from hrp4_mjx.env_config import FIELD_SECTION, SECTIONS
+    from hrp4_mjx.rl import training
+    from hrp4_mjx.rl.env_config import FIELD_SECTION, SECTIONS
 
     def listed(argv, groups=None):
         assert train_cli.main(argv) == 0
@@ -266,7 +266,7 @@ def test_train_set_names_the_right_flag(tmp_path, capsys, item, needle):
 
 
 def test_train_set_routes_flat_env_keys_to_their_sub_configs(tmp_path, capsys, monkeypatch):
-    from hrp4_mjx import training
+    from hrp4_mjx.rl import training
 
     seen = {}
 
@@ -317,7 +317,7 @@ def test_train_resume_errors_are_one_line_before_anything_is_written(tmp_path, c
 
 
 def test_train_resume_value_errors_of_train_exit_2(tmp_path, capsys, monkeypatch):
-    from hrp4_mjx import training
+    from hrp4_mjx.rl import training
 
     def fail(message):
         def train(*args, **kwargs):
@@ -409,8 +409,8 @@ def test_bad_counts_exit_2_with_one_line(tmp_path, capsys, argv, needle):
 
 
 def test_plan_velocities_are_bounded():
-    from hrp4_mjx import plan as plan_lib
-    from hrp4_mjx.config import ControllerConfig
+    from hrp4_mjx.control import plan as plan_lib
+    from hrp4_mjx.control.config import ControllerConfig
 
     cfg, left, right = ControllerConfig(), (0.0, 0.1, 0.0), (0.0, -0.1, 0.0)
     for rows, needle in (([(0.1, 0.0, 0.0), (50.0, 0.0, 0.0)], "50"), ([(0.8, 0.8, 0.0)], "1.13137"),
@@ -475,7 +475,7 @@ def test_no_warp_notice_from_the_commands(tmp_path):
 def test_mjcf_is_package_data(tmp_path, monkeypatch):
     import tomllib
 
-    from hrp4_mjx import robots
+    from hrp4_mjx.control import robots
 
     with open(os.path.join(REPO, "pyproject.toml"), "rb") as f:
         st = tomllib.load(f)["tool"]["setuptools"]

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrp4_mjx.curriculum import (
+from hrp4_mjx.rl.curriculum import (
     PLAN_POOL,
     CurriculumState,
     init_curriculum,
@@ -16,7 +16,7 @@ from hrp4_mjx.curriculum import (
     slope_range,
     update_curriculum,
 )
-from hrp4_mjx.env_config import TRAINING_PLANS, VALIDATION_PLANS, make_env_config
+from hrp4_mjx.rl.env_config import TRAINING_PLANS, VALIDATION_PLANS, make_env_config
 
 CFG = make_env_config()
 update = jax.jit(update_curriculum, static_argnums=0)

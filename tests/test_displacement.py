@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrp4_mjx.config import ControllerConfig
-from hrp4_mjx.displacement import displace_plan, first_displaced_index, map_xi
-from hrp4_mjx.env_config import EnvConfig, make_env_config
-from hrp4_mjx.plan import build_plan, step_timing
+from hrp4_mjx.control.config import ControllerConfig
+from hrp4_mjx.control.plan import build_plan, step_timing
+from hrp4_mjx.rl.displacement import displace_plan, first_displaced_index, map_xi
+from hrp4_mjx.rl.env_config import EnvConfig, make_env_config
 
 CFG = ControllerConfig()
 ENV = EnvConfig()  # action_bound 0.02, saturation 0.2 m / pi/3, anti_collision off

@@ -11,21 +11,21 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from hrp4_mjx import disturbances, rewards, terminations
-from hrp4_mjx.env import METRIC_NAMES, FootstepEnv, wrap_for_training
-from hrp4_mjx.env_config import make_env_config
-from hrp4_mjx.env_state import EnvState, ForcedDisturbance
-from hrp4_mjx.observation import OBS_LAYOUT, observation_layout
-from hrp4_mjx.robot import SCENE_XML, load_robot
-from hrp4_mjx.terminations import REASONS, TERMINATIONS, terminal_reasons
+from hrp4_mjx.control import disturbances
+from hrp4_mjx.control.robot import SCENE_XML, load_robot
+from hrp4_mjx.rl import rewards, terminations
+from hrp4_mjx.rl.env import METRIC_NAMES, FootstepEnv, wrap_for_training
+from hrp4_mjx.rl.env_config import make_env_config
+from hrp4_mjx.rl.env_state import EnvState, ForcedDisturbance
+from hrp4_mjx.rl.observation import OBS_LAYOUT, observation_layout
+from hrp4_mjx.rl.terminations import REASONS, TERMINATIONS, terminal_reasons
 
-HRP4Env = FootstepEnv  # the tests below predate the rename
 BATCH = 3
 
 
 @pytest.fixture(scope="module")
 def env():
-    return HRP4Env(make_env_config("approach3", disturbances=False))
+    return FootstepEnv(make_env_config("approach3", disturbances=False))
 
 
 @pytest.fixture(scope="module")
@@ -172,17 +172,17 @@ def test_config_rejects_bad_values():
 def test_env_defaults_are_the_reports_physics(env):
     """One-tick pushes, the report's 40 / 30 / 150 timing, episodes ended by the physics,
     an ID that knows the slope; a controller of another timing is refused."""
-    from hrp4_mjx import controller as ctl
+    from hrp4_mjx.control import controller as ctl
 
     assert env.cfg.disturbance.push_ticks == 1 and env.cfg.id_knows_slope
     assert not env.cfg.reward.terminate_on_mpc_failure
     c = env.ctrl.cfg
     assert (c.ss_ticks, c.ds_ticks, c.horizon, c.first_step_ticks) == (40, 30, 150, 140)
     with pytest.raises(ValueError, match="step_timing"):
-        HRP4Env(make_env_config(), controller=ctl.make_controller(load_robot()))
+        FootstepEnv(make_env_config(), controller=ctl.make_controller(load_robot()))
     with pytest.raises(ValueError, match="step timing 'fast'"):
         ctl.default_controller_config(load_robot(), timing="fast")
-    reference = HRP4Env(make_env_config(step_timing="reference"))
+    reference = FootstepEnv(make_env_config(step_timing="reference"))
     assert (reference.ctrl.cfg.ss_ticks, reference.ctrl.cfg.horizon) == (70, 100)
 
 
@@ -205,7 +205,7 @@ def test_terminal_reasons(strict):
 def test_approach4_observation_carries_angular_momentum(tmp_path):
     """Approach 4: obs = eq. (5) + L about the support sole + L_des, looked up by time from
     a nominal batched run (computed here on a shortened pool and cached to disk)."""
-    from hrp4_mjx.env import make_env_controller, nominal_angular_momentum
+    from hrp4_mjx.rl.env import make_env_controller, nominal_angular_momentum
 
     cfg = make_env_config("approach4_L", disturbances=False)
     controller = make_env_controller(cfg)
@@ -216,7 +216,7 @@ def test_approach4_observation_carries_angular_momentum(tmp_path):
     cached = nominal_angular_momentum(controller, ("spot",), cache_dir=str(tmp_path))
     np.testing.assert_array_equal(cached, table)
     pooled = np.repeat(table, 6, axis=0)  # the env's pool has 6 plans; reuse 'spot' for all
-    env = HRP4Env(cfg, controller=controller, desired_angular_momentum=pooled)
+    env = FootstepEnv(cfg, controller=controller, desired_angular_momentum=pooled)
     assert env.observation_size == 33
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     state = jax.jit(env.step)(state, jnp.zeros(3))
@@ -230,12 +230,12 @@ def test_approach4_observation_carries_angular_momentum(tmp_path):
 def test_controller_knows_the_slope_unless_blind(env):
     """The gravity the env hands the controller each agent step: the slope's g', or the
     model's vertical gravity for a blind ID."""
-    from hrp4_mjx import controller as ctl
+    from hrp4_mjx.control import controller as ctl
 
     expected = disturbances.tilted_gravity(env.ctrl.cfg.g, 0.05, -0.02)
     got = ctl.known_gravity(env.ctrl, 0.05, -0.02, env.cfg.id_knows_slope)
     np.testing.assert_allclose(np.asarray(got), np.asarray(expected), rtol=1e-6)
-    blind = HRP4Env(make_env_config("approach3", disturbances=False, id_knows_slope=False))
+    blind = FootstepEnv(make_env_config("approach3", disturbances=False, id_knows_slope=False))
     got = ctl.known_gravity(blind.ctrl, 0.05, -0.02, blind.cfg.id_knows_slope)
     np.testing.assert_array_equal(np.asarray(got), ctl.model_gravity(blind.ctrl))
 
@@ -265,7 +265,7 @@ def test_observation_blocks_read_what_they_say(env, single):
         state = step(state, jnp.zeros(3))
     obs = np.asarray(state.obs)
     assert sorted(OBS_LAYOUT.get(obs, "support").tolist()) == [0.0, 1.0]
-    from hrp4_mjx.plan import NAMED_PLANS
+    from hrp4_mjx.control.plan import NAMED_PLANS
 
     np.testing.assert_allclose(OBS_LAYOUT.get(obs, "vref"), NAMED_PLANS["straight"][1], atol=1e-6)
     assert OBS_LAYOUT.get(obs, "next_footstep")[0] > 0.0
@@ -291,7 +291,7 @@ def test_one_termination_table():
 
 
 def test_fall_test_is_shared_with_the_walk():
-    from hrp4_mjx import walk
+    from hrp4_mjx.harness import walk
 
     assert walk.fallen is terminations.fallen and walk.FALL_TILT_RAD == terminations.FALL_TILT_RAD
     com_z = np.array([0.70, 0.60, 0.70])
@@ -327,11 +327,3 @@ def test_forced_slope_at_reset():
     np.testing.assert_allclose(np.asarray(state.pipeline_state.disturbance.slope), [0.01, -0.02])
     np.testing.assert_array_equal(np.asarray(jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state.disturbance.slope),
                                   [0.0, 0.0])
-
-
-def test_deprecated_alias():
-    import hrp4_mjx.env as env_module
-
-    with pytest.warns(DeprecationWarning, match="FootstepEnv"):
-        alias = env_module.HRP4Env
-    assert alias is FootstepEnv

@@ -1,13 +1,13 @@
 """EnvConfig's layout: sub-configs, flat keys routed to them, config.json in both forms,
-and one validation mechanism (hrp4_mjx.validation) for every class. No env is built."""
+and one validation mechanism (hrp4_mjx.control.validation) for every class. No env is built."""
 
 import dataclasses
 import json
 
 import pytest
 
-from hrp4_mjx import env_config as ec
-from hrp4_mjx.env_config import (
+from hrp4_mjx.rl import env_config as ec
+from hrp4_mjx.rl.env_config import (
     FIELD_SECTION,
     SECTIONS,
     ActionConfig,
@@ -151,7 +151,7 @@ def test_config_json_nested_and_flat_give_the_same_config():
 
 
 def test_presets_and_scenarios_stay_flat():
-    from hrp4_mjx.scenarios import SCENARIOS, scenario_config
+    from hrp4_mjx.harness.scenarios import SCENARIOS, scenario_config
 
     for overrides in (*ec.APPROACHES.values(), *SCENARIOS.values()):
         assert set(overrides) <= set(FIELD_SECTION)

@@ -4,8 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hrp4_mjx import estimator
-from hrp4_mjx.config import ControllerConfig
+from hrp4_mjx.control import estimator
+from hrp4_mjx.control.config import ControllerConfig
 
 
 def numpy_kalman(cfg, mean, cov, u, z):

@@ -1,4 +1,4 @@
-"""Scenario evaluation and sweeps (hrp4_mjx/evaluate.py) on tiny batches, CPU."""
+"""Scenario evaluation and sweeps (hrp4_mjx/harness/evaluate.py) on tiny batches, CPU."""
 
 import math
 import os
@@ -7,10 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eval import plots
-from hrp4_mjx import evaluate
-from hrp4_mjx.env_config import make_env_config
-from hrp4_mjx.observation import OBS_LAYOUT
+from hrp4_mjx.harness import evaluate, plots
+from hrp4_mjx.rl.env_config import make_env_config
+from hrp4_mjx.rl.observation import OBS_LAYOUT
 
 STEPS = 24  # agent steps per episode (2.4 s): short episodes end by max_agent_steps
 
@@ -32,7 +31,7 @@ def test_limits_stop_at_the_first_failure():
 
 
 def test_slope_directions_follow_tilted_gravity():
-    from hrp4_mjx.disturbances import tilted_gravity
+    from hrp4_mjx.control.disturbances import tilted_gravity
 
     for direction, downhill in (("+X", (-1, 0)), ("-X", (1, 0)), ("+Y", (0, -1)), ("-Y", (0, 1))):
         tx, ty = evaluate.slope_for_direction(direction, 0.1)
@@ -49,7 +48,7 @@ def test_an_evaluation_keeps_what_the_agent_is():
     scenario; explicit overrides win over both."""
     import dataclasses
 
-    from hrp4_mjx.env_config import CurriculumConfig, RewardConfig
+    from hrp4_mjx.rl.env_config import CurriculumConfig, RewardConfig
 
     own = make_env_config("approach4_L", frame_stack=3, xi=0.5, ticks_per_step=5, collision_box_x=0.3,
                           collision_box_y=0.2, anti_collision=True, use_ang_mom_reward=False,

@@ -16,9 +16,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from hrp4_mjx import controller as ctl
-from hrp4_mjx import disturbances, wbc
-from hrp4_mjx.robot import load_robot
+from hrp4_mjx.control import controller as ctl
+from hrp4_mjx.control import disturbances, wbc
+from hrp4_mjx.control.robot import load_robot
 
 SLOPES_DEG = ((0.0, 0.0), (3.0, 1.0), (-2.0, 0.5))  # (about x, about y)
 TICKS = 12

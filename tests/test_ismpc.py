@@ -1,4 +1,4 @@
-"""IS-MPC (hrp4_mjx/ismpc.py on hrp4_mjx/qp.py) against an exact float64 oracle.
+"""IS-MPC (hrp4_mjx/control/ismpc.py on hrp4_mjx/control/qp.py) against an exact float64 oracle.
 
 States come from a closed loop: a LIP with a 2.5% wrong eta on x/y, per-tick velocity
 noise and random pushes, driven by the MPC itself (warm started tick to tick) along a
@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 import quadprog
 
-from hrp4_mjx import ismpc
-from hrp4_mjx import qp as qp_lib
-from hrp4_mjx.config import STEP_TIMINGS, ControllerConfig
+from hrp4_mjx.control import ismpc
+from hrp4_mjx.control import qp as qp_lib
+from hrp4_mjx.control.config import STEP_TIMINGS, ControllerConfig
 
 CFG = ControllerConfig()
 N = CFG.horizon

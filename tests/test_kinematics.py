@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from hrp4_mjx import kinematics
-from hrp4_mjx.robot import load_robot
+from hrp4_mjx.control import kinematics
+from hrp4_mjx.control.robot import load_robot
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from hrp4_mjx.robot import INITIAL_POSTURE_DEG, load_robot
+from hrp4_mjx.control.robot import INITIAL_POSTURE_DEG, load_robot
 
 REFERENCE_SCENE = os.environ.get(
     "HRP4_REFERENCE_SCENE",

@@ -39,7 +39,7 @@ def _worker(out_path: str, run_dir: str) -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     import numpy as np
 
-    from hrp4_mjx import training
+    from hrp4_mjx.rl import training
 
     ppo = training.ppo  # brax.training.agents.ppo.train, the module ppo.train runs in
     rec = {"local_device_count": jax.local_device_count(), "pmaps": [], "unpmap": [], "epoch_out": []}

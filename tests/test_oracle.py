@@ -1,4 +1,4 @@
-"""Footstep-search oracle (hrp4_mjx/oracle.py) on tiny batches, CPU.
+"""Footstep-search oracle (hrp4_mjx/harness/oracle.py) on tiny batches, CPU.
 
 The episodes are a push sweep's (evaluate.push_sweep_grid, the ones `sweep_push` runs):
 straight plan, flat floor, one torso push at agent step PUSH_STEP, cut at STEPS agent
@@ -11,8 +11,8 @@ import sys
 import numpy as np
 import pytest
 
-from hrp4_mjx import evaluate, oracle
-from hrp4_mjx.oracle_config import SearchConfig
+from hrp4_mjx.harness import evaluate, oracle
+from hrp4_mjx.harness.oracle_config import SearchConfig
 
 STEPS = 50
 PUSH_STEP = 20  # in the walk (the first swing starts at agent step 14)
@@ -151,7 +151,7 @@ def test_search_bookkeeping_with_a_fake_simulator(monkeypatch):
 
 
 def test_gate_layout_keeps_the_zero_action_nominal():
-    from hrp4_mjx.env_config import make_env_config
+    from hrp4_mjx.rl.env_config import make_env_config
 
     cfg = make_env_config("hybrid")
     searched_actions = np.zeros((2, 3, oracle.searched_dims(cfg)), np.float32)

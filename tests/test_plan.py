@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrp4_mjx.config import ControllerConfig
-from hrp4_mjx.plan import (
+from hrp4_mjx.control.config import ControllerConfig
+from hrp4_mjx.control.plan import (
     NAMED_PLANS,
     OPEN_ENDED_TICKS,
     build_plan,

@@ -1,4 +1,4 @@
-"""hrp4_mjx.policy: hybrid Gaussian-Bernoulli distribution (hand-computed values, brax
+"""hrp4_mjx.rl.policy: hybrid Gaussian-Bernoulli distribution (hand-computed values, brax
 parity, sampling statistics) and the PPO network factories (sizes, no action-layer bias,
 brax's PPO loss, brax's checkpoint round trip). CPU, a few seconds."""
 
@@ -14,8 +14,8 @@ from brax.training.acme import running_statistics, specs
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
-from hrp4_mjx import policy
 from hrp4_mjx.compat import install_brax_shims
+from hrp4_mjx.rl import policy
 
 install_brax_shims()
 
@@ -200,8 +200,8 @@ def test_zero_action_layer_starts_at_the_nominal_plan(gated):
     """zero_action_layer: every observation gives loc 0 (deterministic action 0: no
     displacement), std softplus(0) + min_std, and for the hybrid p = 0.5 with the gate
     closed in the mode (it opens only for p > 0.5); the hidden layers stay random."""
-    from hrp4_mjx import training
-    from hrp4_mjx.env_config import make_env_config
+    from hrp4_mjx.rl import training
+    from hrp4_mjx.rl.env_config import make_env_config
 
     cfg = make_env_config("hybrid" if gated else "approach3")
     nets = training.network_factory(cfg, zero_action_layer=True)(27, N + 1 if gated else N)

@@ -1,4 +1,4 @@
-"""Headless rendering of recorded states to mp4 (hrp4_mjx.render). CPU, no MJX.
+"""Headless rendering of recorded states to mp4 (hrp4_mjx.harness.render). CPU, no MJX.
 
 Tests that draw need an OpenGL context (MUJOCO_GL, default egl); they skip, naming the
 reason, only when the context cannot be created. The input checks need no GL.
@@ -10,8 +10,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from hrp4_mjx import render
-from hrp4_mjx.robot import SCENE_XML, initial_qpos, robot_spec
+from hrp4_mjx.control.robot import SCENE_XML, initial_qpos, robot_spec
+from hrp4_mjx.harness import render
 
 W, H = 160, 120
 T = 12

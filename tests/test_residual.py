@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrp4_mjx import residual
-from hrp4_mjx.config import ControllerConfig
+from hrp4_mjx.control import residual
+from hrp4_mjx.control.config import ControllerConfig
 
 CFG = ControllerConfig()
 ETA = CFG.eta

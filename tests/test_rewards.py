@@ -8,9 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrp4_mjx.env_config import make_env_config
-from hrp4_mjx.rewards import REWARD_NAMES, RewardInputs, compute_rewards
-from hrp4_mjx.terminations import REASONS
+from hrp4_mjx.rl.env_config import make_env_config
+from hrp4_mjx.rl.rewards import REWARD_NAMES, RewardInputs, compute_rewards
+from hrp4_mjx.rl.terminations import REASONS
 
 CFG = make_env_config()
 CFG_L = make_env_config("approach4_L")

@@ -8,10 +8,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from hrp4_mjx import controller as ctl
-from hrp4_mjx import robots
-from hrp4_mjx.env_config import make_env_config
-from hrp4_mjx.robot import load_robot
+from hrp4_mjx.control import controller as ctl
+from hrp4_mjx.control import robots
+from hrp4_mjx.control.robot import load_robot
+from hrp4_mjx.rl.env_config import make_env_config
 
 
 @pytest.fixture(scope="module")
@@ -136,15 +136,15 @@ def test_unknown_robot_is_rejected():
 
 
 def test_env_takes_the_robot_and_its_sole_box(talos):
-    from hrp4_mjx.env import HRP4Env, make_env_controller
+    from hrp4_mjx.rl.env import FootstepEnv, make_env_controller
 
     cfg = make_env_config(robot="talos")
-    env = HRP4Env(cfg, controller=make_env_controller(cfg, talos))
+    env = FootstepEnv(cfg, controller=make_env_controller(cfg, talos))
     assert (env.cfg.action.collision_box_x, env.cfg.action.collision_box_y) == (0.20, 0.17)
     assert env.ctrl.robot.name == "talos"
-    hrp4 = HRP4Env(make_env_config())
+    hrp4 = FootstepEnv(make_env_config())
     assert (hrp4.cfg.action.collision_box_x, hrp4.cfg.action.collision_box_y) == (0.25, 0.17)
     with pytest.raises(ValueError, match="talos"):
-        HRP4Env(make_env_config(), controller=ctl.make_controller(talos))
+        FootstepEnv(make_env_config(), controller=ctl.make_controller(talos))
     with pytest.raises(ValueError, match="collision_box_x"):
         make_env_config(collision_box_x=-1.0)

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from hrp4_mjx import curriculum
-from hrp4_mjx.scenarios import SCENARIOS, scenario_config
+from hrp4_mjx.harness.scenarios import SCENARIOS, scenario_config
+from hrp4_mjx.rl import curriculum
 
 
 def test_scenarios_match_the_report():
@@ -28,7 +28,7 @@ def test_scenarios_match_the_report():
     assert math.degrees(sim3.evaluation.fixed_slope_x) == pytest.approx(3.0)
     assert math.degrees(sim3.evaluation.fixed_slope_y) == pytest.approx(1.0)
     hard = scenario_config("sim3_hard")  # Sim 3 with its slope scaled up, nothing else changed
-    from hrp4_mjx.scenarios import SIM3_HARD_SCALE
+    from hrp4_mjx.harness.scenarios import SIM3_HARD_SCALE
     assert SIM3_HARD_SCALE > 1.0
     assert math.degrees(hard.evaluation.fixed_slope_x) == pytest.approx(3.0 * SIM3_HARD_SCALE)
     assert math.degrees(hard.evaluation.fixed_slope_y) == pytest.approx(1.0 * SIM3_HARD_SCALE)
@@ -45,7 +45,7 @@ def test_scenarios_match_the_report():
 def test_bad_scenario_names_and_eval_settings():
     with pytest.raises(ValueError, match="sim9"):
         scenario_config("sim9")
-    from hrp4_mjx.env_config import make_env_config
+    from hrp4_mjx.rl.env_config import make_env_config
 
     with pytest.raises(ValueError, match="eval_plan"):
         make_env_config(eval_plan="moonwalk")

@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrp4_mjx.config import ControllerConfig
-from hrp4_mjx.plan import NAMED_PLANS, build_plan, make_plan, plan_end_tick
-from hrp4_mjx.swing import foot_targets, swing_profile
+from hrp4_mjx.control.config import ControllerConfig
+from hrp4_mjx.control.plan import NAMED_PLANS, build_plan, make_plan, plan_end_tick
+from hrp4_mjx.control.swing import foot_targets, swing_profile
 
 CFG = ControllerConfig()
 HS, DT, T = CFG.step_height, CFG.dt_s, CFG.ss_ticks

@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrp4_mjx import training
-from hrp4_mjx.env_config import env_config_from_dict, make_env_config
+from hrp4_mjx.rl import training
+from hrp4_mjx.rl.env_config import env_config_from_dict, make_env_config
 
 TINY = dict(num_envs=4, batch_size=4, num_minibatches=2, unroll_length=5, num_updates_per_batch=1,
             num_evals=3, num_eval_envs=2)
@@ -86,7 +86,7 @@ def test_load_networks_reads_nested_and_flat_config_json(tmp_path):
     from brax.training.acme import running_statistics, specs
     from brax.training.agents.ppo import networks as ppo_networks
 
-    from hrp4_mjx.env import FootstepEnv
+    from hrp4_mjx.rl.env import FootstepEnv
 
     want = make_env_config("hybrid", xi=0.5, frame_stack=2, training_plans=("spot",))
     sizes = FootstepEnv.sizes_only(want)

@@ -1,14 +1,14 @@
-"""The shared config validation (hrp4_mjx/validation.py): every config class names the
+"""The shared config validation (hrp4_mjx/control/validation.py): every config class names the
 class, the field and the bad value in one ValueError."""
 
 import math
 
 import pytest
 
-from hrp4_mjx import validation as v
-from hrp4_mjx.config import ControllerConfig
-from hrp4_mjx.env_config import ActionConfig, DisturbanceConfig, EnvConfig, make_env_config
-from hrp4_mjx.oracle_config import SearchConfig
+from hrp4_mjx.control import validation as v
+from hrp4_mjx.control.config import ControllerConfig
+from hrp4_mjx.harness.oracle_config import SearchConfig
+from hrp4_mjx.rl.env_config import ActionConfig, DisturbanceConfig, EnvConfig, make_env_config
 
 
 @pytest.mark.parametrize("rule, good, bad", [

@@ -12,9 +12,10 @@ import pytest
 from id_oracle import solve_oracle
 from test_ismpc import oracle_axis
 
-from hrp4_mjx import controller as ctl
-from hrp4_mjx import walk, wbc
-from hrp4_mjx.robot import load_robot
+from hrp4_mjx.control import controller as ctl
+from hrp4_mjx.control import wbc
+from hrp4_mjx.control.robot import load_robot
+from hrp4_mjx.harness import walk
 
 TRACE_TICKS = 700  # initial double support + 5 steps: lift-offs, swings, touch-downs
 PLANS = ("straight", "left_right")

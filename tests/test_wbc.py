@@ -1,4 +1,4 @@
-"""Whole-body ID QP (hrp4_mjx.wbc) against the exact float64 oracle (tests/id_oracle.py).
+"""Whole-body ID QP (hrp4_mjx.control.wbc) against the exact float64 oracle (tests/id_oracle.py).
 
 Problem sets (built from C MuJoCo, see id_oracle.make_problems), half double and half
 single support (left and right swing):
@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from hrp4_mjx import ControllerConfig
-from hrp4_mjx.wbc import IdProblem, cone_matrix, solve_id
+from hrp4_mjx.control.wbc import IdProblem, cone_matrix, solve_id
 
 CFG = ControllerConfig()
 RECORDED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "id_states.npz")

@@ -1,1 +1,1 @@
-"""Training entry point: `python -m train` (see hrp4_mjx.training)."""
+"""Training entry point: `python -m train` (see hrp4_mjx.rl.training)."""

@@ -3,7 +3,7 @@
 lists them with their types and defaults, EnvConfig's by sub-config). EnvConfig keys are
 flat field names (`--set start_level=5`), routed to their sub-config (EnvConfig.levels).
 
-Thin: flags -> TrainConfig -> hrp4_mjx.training.train -> run folder. jax, brax and mujoco
+Thin: flags -> TrainConfig -> hrp4_mjx.rl.training.train -> run folder. jax, brax and mujoco
 are imported only once the flags are checked (--help and flag errors are instant).
 """
 
@@ -75,7 +75,7 @@ def join_negative_values(argv):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from hrp4_mjx.env_config import APPROACHES  # plain dataclasses: no jax
+    from hrp4_mjx.rl.env_config import APPROACHES  # plain dataclasses: no jax
 
     parser = _Parser(prog="python -m train", description=__doc__, formatter_class=_HelpFormatter)
     parser.add_argument("--preset", default="approach3", choices=tuple(APPROACHES),
@@ -108,8 +108,8 @@ def list_keys(preset: str) -> str:
     """Every --set key: name, type and default (EnvConfig's under `preset`'s overrides),
     EnvConfig's grouped by sub-config."""
     _quiet_mjx_import()
-    from hrp4_mjx import training
-    from hrp4_mjx.env_config import SECTIONS, EnvConfig, make_env_config
+    from hrp4_mjx.rl import training
+    from hrp4_mjx.rl.env_config import SECTIONS, EnvConfig, make_env_config
 
     env_cfg = make_env_config(preset)
     rows = [("TrainConfig", f.name, str(f.type), repr(f.default))
@@ -124,7 +124,7 @@ def list_keys(preset: str) -> str:
     width = max(len(r[1]) for r in rows)
     type_width = max(len(r[2]) for r in rows)
     lines = [f"--set KEY=VALUE keys (defaults under --preset {preset}; None in TrainConfig = the "
-             "device's default, see hrp4_mjx/training.py; EnvConfig keys are flat: --set xi=0.5 "
+             "device's default, see hrp4_mjx/rl/training.py; EnvConfig keys are flat: --set xi=0.5 "
              "sets EnvConfig.action.xi)"]
     for group, title in groups.items():
         lines.append(title)
@@ -171,7 +171,7 @@ def split_sets(items, train_fields, env_fields):
 def check_resume(cfg, out: str, resume: bool) -> None:
     """What training.train() would refuse after creating --out and rewriting its
     config.json, checked first; and no silent restart over an existing run."""
-    from hrp4_mjx import training
+    from hrp4_mjx.rl import training
 
     found = training.latest_checkpoint(out)
     if not resume:
@@ -217,8 +217,8 @@ def main(argv=None) -> int:
 
         if args.distributed:  # before anything touches a device
             jax.distributed.initialize()
-        from hrp4_mjx import training
-        from hrp4_mjx.env_config import FIELD_SECTION
+        from hrp4_mjx.rl import training
+        from hrp4_mjx.rl.env_config import FIELD_SECTION
 
         train_fields = {f.name for f in dataclasses.fields(training.TrainConfig)}
         env_fields = set(FIELD_SECTION)  # flat keys, routed to their sub-configs by make_env_config

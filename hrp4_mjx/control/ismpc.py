@@ -1,0 +1,209 @@
+"""IS-MPC: the reference's condensed LIP QP, solved by fixed-iteration ADMM (qp.py).
+
+Per axis a in {x, y, z} (identical matrices for all three), state [c, c_dot, zmp], input
+u = zmp_dot, forward Euler at dt:
+
+    c_{k+1}     = c_k + dt c_dot_k
+    c_dot_{k+1} = c_dot_k + dt (eta^2 (c_k - zmp_k) + gz)      gz = -g on z, 0 on x, y
+    zmp_{k+1}   = zmp_k + dt u_k
+
+Unknowns u_0..u_{N-1}. Cost sum_k u_k^2 + w sum_{k=1..N} (zmp_k - zc_k)^2 (zc = moving
+constraint centre, 0 on the vertical axis), ZMP box zc_k -+ foot_size/2 on stages 1..N,
+stability constraint c_dot_0 + eta (c_0 - zmp_0) = c_dot_N + eta (c_N - zmp_N).
+
+Condensed: zmp_k = zmp_0 + dt sum_{j<k} u_j, so with L the lower-triangular ones matrix
+
+    P = 2 (I + w dt^2 L'L),   q = 2 w dt L'(zmp_0 - zc),   box rows dt L,
+    stability row a_j = e' A^(N-1-j) B  (e = [eta, 1, -eta]),  a'u = b,
+    b = e'(I - A^N)(s_0 - s*),  s* = [-gz/eta^2, 0, 0] the resting state (A s* + d = s*).
+
+Writing b about s* folds the gravity drift in without the cancellation of two ~100-sized
+terms (vertical axis) in float32; and since [1, 0, 1] is a fixed point of A (shifting c
+and zmp together), e'(I - A^N) has equal and opposite c and zmp entries, so b only needs
+c - zmp, which keeps it exact far from the origin.
+
+P and A depend on neither state nor plan: the solver is built once and shared by every
+robot and tick; the three axes are solved as one (3, N) iterate (one GEMM per iteration).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from hrp4_mjx.control import qp as qp_lib
+from hrp4_mjx.control.config import ControllerConfig
+
+
+@struct.dataclass
+class IsmpcSolver:
+    """Constant IS-MPC data (a pytree; build with `make_ismpc`)."""
+
+    qp: qp_lib.AdmmQP
+    stab_coef: jax.Array  # (2,) b = coef[0] (c - c* - zmp) + coef[1] c_dot
+    rest_offset: jax.Array  # (3,) c* per axis: -gz/eta^2 (0, 0, h)
+    gz: jax.Array  # (3,) [0, 0, -g], m/s^2
+    eta: float = struct.field(pytree_node=False)  # 1/s
+    dt: float = struct.field(pytree_node=False)  # s
+    zmp_weight: float = struct.field(pytree_node=False)
+    half_foot: float = struct.field(pytree_node=False)  # m
+    horizon: int = struct.field(pytree_node=False)
+    iters: int = struct.field(pytree_node=False)
+    primal_tol: float = struct.field(pytree_node=False)  # m
+    dual_tol: float = struct.field(pytree_node=False)  # m/s
+
+
+@struct.dataclass
+class IsmpcWarmStart:
+    """Previous tick's ADMM iterate, unshifted (solve_ismpc shifts it by one stage).
+
+    u (3, N) inputs, m/s; z (3, N + 1) ADMM constraint copy (rows 0..N-1: zmp_k - zmp_0,
+    m; row N: the stability row, m/s); y (3, N + 1) multipliers.
+    """
+
+    u: jax.Array
+    z: jax.Array
+    y: jax.Array
+
+
+@struct.dataclass
+class IsmpcOutput:
+    """First stage of the IS-MPC solution, rows/entries = axes x, y, z."""
+
+    com_pos: jax.Array  # (3,) predicted CoM at stage 1, m
+    com_vel: jax.Array  # (3,) m/s
+    com_acc: jax.Array  # (3,) eta^2 (c_1 - zmp_1) + gz, m/s^2
+    zmp_pos: jax.Array  # (3,) ZMP at stage 1, m
+    zmp_vel: jax.Array  # (3,) u_0, m/s
+    u: jax.Array  # (3, N) all inputs, m/s
+    zmp_traj: jax.Array  # (3, N) predicted ZMP at stages 1..N, m
+    # Solver status (max over the 3 axes, unscaled OSQP residuals). primal: m of ZMP
+    # outside its box (the stability equality is enforced exactly, so an infeasible
+    # problem shows up here as the box violation needed to stay stable); dual: cost
+    # gradient units (m/s). Not converged / inaccurate: see `not_converged`.
+    primal_residual: jax.Array  # ()
+    dual_residual: jax.Array  # ()
+
+
+def not_converged(solver: IsmpcSolver, out: IsmpcOutput) -> jax.Array:
+    """() bool: the solution is inaccurate or the problem infeasible (the report's IS-MPC
+    solver failure): a residual above cfg.mpc_primal_tol / mpc_dual_tol, or non-finite.
+
+    Measured on closed-loop walking states (2.5% eta error, noise, 0.05 m/s pushes) at the
+    shipped settings: primal <= 6e-6 m, dual <= 2e-5; with 0.1 m/s pushes, up to the
+    tick before the walk becomes infeasible: primal <= 2e-4, dual <= 4e-3. A primal
+    residual of 1 mm means the ZMP plan leaves its box by about that much to meet the
+    stability constraint (infeasible), or the iterate has not settled (inaccurate).
+    """
+    res = jnp.stack([out.primal_residual, out.dual_residual])
+    return ~jnp.all(jnp.isfinite(res)) | (out.primal_residual > solver.primal_tol) | (
+        out.dual_residual > solver.dual_tol)
+
+
+def _lip_matrices(eta: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    a = np.array([[1.0, dt, 0.0], [dt * eta**2, 1.0, -dt * eta**2], [0.0, 0.0, 1.0]])
+    return a, np.array([0.0, 0.0, dt])
+
+
+def condensed_matrices(cfg: ControllerConfig) -> dict:
+    """float64 condensed QP data of one axis (also used by tests).
+
+    Returns dict with P (N, N), box (N, N) = dt L, stab_row (N,), stab_coef (3,)
+    = e'(I - A^N) (b = stab_coef @ (s_0 - s*)), cost_lin (N, N) = 2 w dt L' (q = cost_lin
+    @ (zmp_0 - zc)), the LIP matrices A (3, 3), B (3,), and the final-state map
+    s_N = final_x0 @ s_0 + final_u @ u + gz * final_drift: final_x0 (3, 3) = A^N,
+    final_u (3, N) columns A^(N-1-j) B, final_drift (3,) = sum_j A^j [0, dt, 0].
+    """
+    n, dt, eta, w = cfg.horizon, cfg.dt_s, cfg.eta, cfg.mpc_zmp_weight
+    a, b = _lip_matrices(eta, dt)
+    ltri = np.tril(np.ones((n, n)))
+    e = np.array([eta, 1.0, -eta])
+    a_pow = [np.eye(3)]  # A^j, j = 0..N
+    for _ in range(n):
+        a_pow.append(a @ a_pow[-1])
+    final_u = np.stack([a_pow[n - 1 - j] @ b for j in range(n)], axis=1)
+    final_drift = sum(a_pow[:n]) @ np.array([0.0, dt, 0.0])
+    return dict(P=2.0 * (np.eye(n) + w * dt**2 * ltri.T @ ltri), box=dt * ltri,
+                stab_row=e @ final_u, stab_coef=e - e @ a_pow[n], cost_lin=2.0 * w * dt * ltri.T,
+                A=a, B=b, final_x0=a_pow[n], final_u=final_u, final_drift=final_drift)
+
+
+def make_ismpc(cfg: ControllerConfig) -> IsmpcSolver:
+    """Builds (numpy float64, once) and stores (float32) the constant IS-MPC data."""
+    mats = condensed_matrices(cfg)
+    n = cfg.horizon
+    coef = mats["stab_coef"]
+    if not np.isclose(coef[0], -coef[2], rtol=1e-9, atol=1e-9):
+        raise AssertionError("e'(I - A^N) must be translation invariant in (c, zmp)")
+    a = np.vstack([mats["box"], mats["stab_row"][None, :]])
+    qp = qp_lib.make_admm_qp(mats["P"], a, eq_rows=(n,), rho=cfg.mpc_admm_rho,
+                             sigma=cfg.mpc_admm_sigma, alpha=cfg.mpc_admm_alpha,
+                             soft_weight=cfg.mpc_box_soft_weight)
+    return IsmpcSolver(
+        qp=qp, stab_coef=jnp.asarray(coef[:2], jnp.float32),
+        rest_offset=jnp.asarray([0.0, 0.0, cfg.g / cfg.eta**2], jnp.float32),
+        gz=jnp.asarray([0.0, 0.0, -cfg.g], jnp.float32), eta=float(cfg.eta), dt=float(cfg.dt_s),
+        zmp_weight=float(cfg.mpc_zmp_weight), half_foot=0.5 * float(cfg.foot_size), horizon=n,
+        iters=int(cfg.mpc_admm_iters), primal_tol=float(cfg.mpc_primal_tol),
+        dual_tol=float(cfg.mpc_dual_tol))
+
+
+def init_warm_start(solver: IsmpcSolver) -> IsmpcWarmStart:
+    """All-zero warm start, (3, N), (3, N + 1), (3, N + 1)."""
+    n = solver.horizon
+    return IsmpcWarmStart(u=jnp.zeros((3, n), jnp.float32), z=jnp.zeros((3, n + 1), jnp.float32),
+                          y=jnp.zeros((3, n + 1), jnp.float32))
+
+
+def _shift(v: jax.Array) -> jax.Array:
+    """Drops stage 0 and repeats the last stage (the receding horizon moves one tick)."""
+    return jnp.concatenate([v[:, 1:], v[:, -1:]], axis=1)
+
+
+def qp_data(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array):
+    """Per-problem QP vectors q (3, N), l (3, N + 1), u (3, N + 1) (float32)."""
+    x0 = jnp.asarray(x0, jnp.float32)
+    zmp_centre = jnp.asarray(zmp_centre, jnp.float32)
+    c0, cd0, z0 = x0[:, 0], x0[:, 1], x0[:, 2]
+    dev = z0[:, None] - zmp_centre  # (3, N) zmp_0 - zc_k
+    # q = 2 w dt L'(zmp_0 - zc): reverse cumulative sum (exact, no N x N product)
+    q = 2.0 * solver.zmp_weight * solver.dt * jnp.flip(jnp.cumsum(jnp.flip(dev, 1), 1), 1)
+    b = solver.stab_coef[0] * (c0 - solver.rest_offset - z0) + solver.stab_coef[1] * cd0
+    lo = jnp.concatenate([-dev - solver.half_foot, b[:, None]], axis=1)
+    hi = jnp.concatenate([-dev + solver.half_foot, b[:, None]], axis=1)
+    return q, lo, hi
+
+
+def solve_ismpc(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array,
+                warm: IsmpcWarmStart) -> tuple[IsmpcOutput, IsmpcWarmStart]:
+    """One IS-MPC solve for one robot.
+
+    Args:
+      x0: (3, 3) LIP state, rows = axes x, y, z, columns [c (m), c_dot (m/s), zmp (m)].
+      zmp_centre: (3, N) moving-constraint centre for stages 1..N, m (row z: zeros).
+      warm: previous tick's `IsmpcWarmStart` (`init_warm_start` at the start and on reset).
+    Returns:
+      (IsmpcOutput, new warm start = this tick's unshifted iterate).
+    """
+    x0 = jnp.asarray(x0, jnp.float32)
+    q, lo, hi = qp_data(solver, x0, zmp_centre)
+    u_w = _shift(warm.u)
+    # Warm start as OSQP does: the shifted primal, z = A x, the shifted duals (the
+    # stability multiplier is not used by the iteration: that row is eliminated).
+    z_w = jnp.matmul(u_w, solver.qp.a.T, precision=qp_lib.HIGHEST)
+    y_w = jnp.concatenate([_shift(warm.y[:, :-1]), warm.y[:, -1:]], axis=1)
+    state, info = qp_lib.solve(solver.qp, q, lo, hi, qp_lib.AdmmState(x=u_w, z=z_w, y=y_w),
+                               solver.iters)
+    u = state.x
+    c0, cd0, z0 = x0[:, 0], x0[:, 1], x0[:, 2]
+    dt, eta2 = solver.dt, solver.eta**2
+    c1 = c0 + dt * cd0
+    cd1 = cd0 + dt * (eta2 * (c0 - z0) + solver.gz)
+    z1 = z0 + dt * u[:, 0]
+    out = IsmpcOutput(
+        com_pos=c1, com_vel=cd1, com_acc=eta2 * (c1 - z1) + solver.gz, zmp_pos=z1,
+        zmp_vel=u[:, 0], u=u, zmp_traj=z0[:, None] + dt * jnp.cumsum(u, axis=1),
+        primal_residual=jnp.max(info.primal_residual), dual_residual=jnp.max(info.dual_residual))
+    return out, IsmpcWarmStart(u=u, z=state.z, y=state.y)

@@ -1,0 +1,544 @@
+"""Scenario evaluation: many episodes of one scenario, agent or nominal IS-MPC, at once.
+
+Every environment of the batch runs exactly ONE episode from its own reset (its own
+randomness: pushes, offsets) until that episode ends; then it is frozen (the env's
+`advance`, which does not reset, plus a `where`), so the batch's final state holds every
+episode's end. Nothing is averaged over a moving population of episodes, so the success
+rate is over exactly `episodes` episodes.
+
+Success = the episode ended without a termination (IS-MPC failure, ID failure, feet
+collision, fall, non-finite state). Every scenario's plan is shorter than the env's
+`max_agent_steps`, so that is "the plan was completed" (step index >= n - 3); an episode
+cut by `max_agent_steps` is counted apart as `timeouts` (sweeps may shorten episodes).
+
+Per episode: success, termination reason, agent steps, pushes received, interventions
+(agent steps whose displacement was applied: gate open, non-zero action), mean CoM-velocity
+tracking error |v_xy - v_ref,xy|, footstep deviation of the executed plan from the
+nominal one (mean and max over the plan's footsteps). The residual observer runs in every
+env: detection delay (ticks from a push's onset to the first flag, missed if no flag
+within `DETECTION_HORIZON_TICKS`) and the flag rate on quiet ticks (no push active or
+within the horizon after one): a false-alarm rate on flat ground, a detection rate on a
+slope. The first `record` episodes keep a per-tick trace for plots and videos.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hrp4_mjx.harness.scenarios import SCENARIOS
+from hrp4_mjx.rl.env import FootstepEnv
+from hrp4_mjx.rl.env_config import EnvConfig, make_env_config
+from hrp4_mjx.rl.env_state import PUSH_BODY_NAMES, ForcedDisturbance
+from hrp4_mjx.rl.terminations import REASONS
+
+DETECTION_HORIZON_TICKS = 100  # 1 s: a push not flagged by then counts as missed
+# the hybrid's p(act): "after a push" = the agent steps 1..5 after its onset (the 5 steps
+# the report's Fig. 21 shows the gate opening in); "quiet" = more than 20 agent steps
+# (2 s) after the last push, or before the first
+GATE_AFTER_PUSH = 5
+GATE_QUIET_AFTER = 20
+SLOPE_DIRECTIONS = ("+X", "-X", "+Y", "-Y")
+
+
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    """What acts in an evaluation. `act(obs (B, n), key) -> action (B, m)`; `gate_prob(obs)
+    -> (B,)` p(act) of a hybrid policy (None otherwise); `env_cfg` the config it was trained
+    with (action layout, observation)."""
+
+    name: str
+    env_cfg: EnvConfig
+    act: Callable
+    gate_prob: Callable | None = None
+    nominal: bool = False
+
+
+def nominal_agent(approach: str = "approach3") -> Agent:
+    """The plain IS-MPC: a zero action (no displacement; with a gate, the gate is closed)."""
+    env_cfg = make_env_config(approach)
+    size = FootstepEnv.sizes_only(env_cfg)["action_size"]
+
+    def act(obs, key):
+        del key
+        action = jnp.zeros(obs.shape[:-1] + (size,))
+        return action.at[..., -1].set(-1.0) if env_cfg.action.gate else action
+    return Agent(name="nominal", env_cfg=env_cfg, act=act, nominal=True)
+
+
+def load_agent(run_dir: str, deterministic: bool = True) -> Agent:
+    """A trained agent from a run folder (newest checkpoint)."""
+    import os
+
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from hrp4_mjx.rl import training
+
+    env_cfg, networks, params, step = training.load_networks(run_dir)
+    policy = ppo_networks.make_inference_fn(networks)(params, deterministic=deterministic)
+
+    def act(obs, key):
+        return policy(obs, key)[0]
+    gate_prob = None
+    if env_cfg.action.gate:
+        dist = networks.parametric_action_distribution
+
+        def gate_prob(obs):
+            logits = networks.policy_network.apply(params[0], params[1], obs)
+            return dist.gate_prob(logits)
+    name = f"{os.path.basename(os.path.normpath(run_dir))}@{step}"
+    return Agent(name=name, env_cfg=env_cfg, act=act, gate_prob=gate_prob)
+
+
+def scenario_env_config(agent: Agent, scenario: str, **overrides) -> EnvConfig:
+    """The agent's own env config (action layout, observation) under a scenario."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; choose one of {sorted(SCENARIOS)}")
+    return agent_env_config(agent, **{**SCENARIOS[scenario], **overrides})
+
+
+def agent_env_config(agent: Agent, **overrides) -> EnvConfig:
+    """The defaults with what the agent is, from its own config: its robot, step timing,
+    and its `action` and `observation` sub-configs (what it observes, how its action
+    acts; approach 4 also keeps its reward switch use_ang_mom_reward), plus `overrides`
+    (flat keys: the plan, disturbances, curriculum of an evaluation), which win."""
+    own = agent.env_cfg
+    mine = {"robot": own.robot, "step_timing": own.step_timing, "action": own.action,
+            "observation": own.observation}
+    if own.observation.angular_momentum_obs:
+        mine["use_ang_mom_reward"] = own.reward.use_ang_mom_reward
+    return make_env_config(None, **{**mine, **overrides})
+
+
+def _sweep_env_config(agent: Agent, plan: str, **overrides) -> EnvConfig:
+    """A sweep's episodes: flat floor (each episode's slope or push set per episode), no
+    random pushes, no curriculum."""
+    return agent_env_config(agent, **{"eval_plan": plan, "disturbances": True, "push_probability": 0.0,
+                                      "curriculum": False, "fixed_slope_x": 0.0, "fixed_slope_y": 0.0,
+                                      **overrides})
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial proportion (sound at 0% and 100%)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclasses.dataclass(frozen=True)
+class ForcedPush:
+    """Per-episode pushes fixed in advance (sweeps): at agent step `step` (-1: none), force
+    (3,) N on body index `body` (an index into env_state.PUSH_BODY_NAMES, i.e. into
+    FootstepEnv.push_bodies: 0 torso, 1 base) at its CoM, for the env's push_ticks."""
+
+    step: np.ndarray  # (E,) int
+    force: np.ndarray  # (E, 3)
+    body: int = 0
+
+
+def _detect_update(det, trace, horizon):
+    """Residual-observer bookkeeping over the K ticks of one agent step (one env)."""
+    def tick(d, x):
+        active, flag = x
+        onset = active & ~d["prev_active"]
+        pending = d["pending"] | onset
+        wait = jnp.where(onset, 0, d["wait"])
+        hit = pending & flag
+        d2 = dict(d)
+        d2["pushes"] = d["pushes"] + onset.astype(jnp.int32)
+        d2["delay_sum"] = d["delay_sum"] + jnp.where(hit, wait, 0)
+        d2["detected"] = d["detected"] + hit.astype(jnp.int32)
+        wait = wait + 1
+        missed = pending & ~hit & (wait > horizon)
+        d2["missed"] = d["missed"] + missed.astype(jnp.int32)
+        d2["pending"] = pending & ~hit & ~missed
+        d2["wait"] = wait
+        since = jnp.where(active, 0, d["since_push"] + 1)
+        quiet = ~active & (since > horizon)
+        d2["quiet_ticks"] = d["quiet_ticks"] + quiet.astype(jnp.int32)
+        d2["quiet_flags"] = d["quiet_flags"] + (quiet & flag).astype(jnp.int32)
+        d2["since_push"] = since
+        d2["prev_active"] = active
+        return d2, None
+    return jax.lax.scan(tick, det, (trace["push_active"], trace["residual_flag"]))[0]
+
+
+def _init_detect():
+    z = jnp.zeros((), jnp.int32)
+    return dict(prev_active=jnp.zeros((), bool), pending=jnp.zeros((), bool), wait=z, delay_sum=z,
+                detected=z, missed=z, pushes=z, since_push=jnp.asarray(10**6, jnp.int32), quiet_ticks=z,
+                quiet_flags=z)
+
+
+def episode_keys(seed: int, episodes: int) -> jax.Array:
+    """(E, 2) reset keys of episodes 0..E-1 of an evaluation with `seed` (threefry split
+    is partitionable, so episode e's key does not depend on E)."""
+    return jax.random.split(jax.random.PRNGKey(seed), episodes)
+
+
+@functools.lru_cache(maxsize=4)
+def _episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, open_loop: bool):
+    """(env, reset, run_chunk) of run_episodes, built once per configuration. Every
+    per-episode input (forced pushes, open-loop actions) is an argument of run_chunk, not a
+    constant baked into it, so repeated calls with the same shapes (the oracle's rounds and
+    batch chunks) reuse one compiled program instead of recompiling (tens of s each)."""
+    env = FootstepEnv(env_cfg)
+    reset = jax.jit(jax.vmap(env.reset))
+    advance = jax.vmap(env.advance)
+    gate_prob = agent.gate_prob
+
+    def one_step(inputs, carry, _):
+        state, finished, acc, det, key, i = carry
+        push_step, push_force, push_body, actions = inputs
+        key, k_act = jax.random.split(key)
+        # this step's forced pushes (at the body's CoM), handed to the env's step
+        forced = ForcedDisturbance(push=push_step == i,
+                                   push_body=jnp.broadcast_to(push_body, push_step.shape),
+                                   push_force=push_force, push_offset=jnp.zeros_like(push_force))
+        if open_loop:  # step i's row; zeros (no displacement, gate closed) past the sequence
+            horizon = actions.shape[1]
+            action = jnp.where(i < horizon, actions[:, jnp.minimum(i, horizon - 1)], 0.0)
+        else:
+            action = agent.act(state.obs, k_act)
+        p_act = gate_prob(state.obs) if gate_prob is not None else jnp.zeros(state.done.shape)
+        new, aux = advance(state, action, forced)
+        live = ~finished
+        ended = live & (new.done > 0)
+        terminated = aux.terminated
+        m = new.metrics
+        acc = dict(acc)
+        acc["steps"] = acc["steps"] + live
+        # the hybrid's p(act) by context: the GATE_AFTER_PUSH agent steps after a push's
+        # onset (the agent first sees a push at the step after it), and quiet walking, no
+        # push for more than GATE_QUIET_AFTER agent steps (or none yet)
+        since = acc["steps_since_push"]
+        after = live & (since >= 1) & (since <= GATE_AFTER_PUSH)
+        quiet = live & (since > GATE_QUIET_AFTER)
+        acc["p_act_after_push_sum"] = acc["p_act_after_push_sum"] + after * p_act
+        acc["p_act_after_push_n"] = acc["p_act_after_push_n"] + after
+        acc["p_act_quiet_sum"] = acc["p_act_quiet_sum"] + quiet * p_act
+        acc["p_act_quiet_n"] = acc["p_act_quiet_n"] + quiet
+        # a push in this step's ticks: the next agent step is the first after it
+        acc["steps_since_push"] = jnp.where(new.metrics["pushes"] > 0, 1.0, since + 1.0)
+        acc["interventions"] = acc["interventions"] + live * m["intervened"]
+        acc["com_vel_error_sum"] = acc["com_vel_error_sum"] + live * m["com_vel_error"]
+        acc["success"] = acc["success"] + (ended & ~terminated)
+        acc["timeout"] = acc["timeout"] + (ended & ~terminated & (m["plan_completed"] <= 0))
+        for r in REASONS:
+            acc[f"reason/{r}"] = acc[f"reason/{r}"] + (ended & (m[f"termination/{r}"] > 0))
+        det_new = jax.vmap(lambda d, t: _detect_update(d, t, DETECTION_HORIZON_TICKS))(det, aux.trace)
+        det = jax.tree_util.tree_map(lambda a, b: jnp.where(_bcast(live, a), a, b), det_new, det)
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(_bcast(live, a), a, b), new, state)
+        rec = {k: v[:record] for k, v in aux.trace.items()}
+        rec["p_act"] = p_act[:record]
+        rec["live"] = live[:record]
+        rec["com_vel_error"] = m["com_vel_error"][:record]
+        return (state, finished | ended, acc, det, key, i + 1), rec
+
+    @jax.jit
+    def run_chunk(carry, inputs):
+        return jax.lax.scan(functools.partial(one_step, inputs), carry, None, length=chunk)
+
+    return env, reset, run_chunk
+
+
+def episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, open_loop: bool):
+    """_episode_program, cached where its arguments hash (a list-valued config field does
+    not: then it is built afresh)."""
+    try:
+        hash((env_cfg, agent))
+    except TypeError:
+        return _episode_program.__wrapped__(env_cfg, agent, record, chunk, open_loop)
+    return _episode_program(env_cfg, agent, record, chunk, open_loop)
+
+
+def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0, record: int = 1,
+                 slopes: np.ndarray | None = None, forced_push: ForcedPush | None = None,
+                 chunk: int = 20, log=None, actions: np.ndarray | None = None,
+                 reset_keys: jax.Array | None = None) -> dict:
+    """`episodes` episodes in one batch; returns per-episode arrays and traces of the first
+    `record` episodes. slopes (E, 2): per-episode (about x, about y) rad, replacing the
+    scenario's. See the module docstring for what is measured.
+
+    actions (E, T, A): open-loop NORMALISED actions instead of `agent.act` (which is then
+    not called): env e takes actions[e, i] at agent step i, zeros (the nominal action in
+    every layout) from T on. reset_keys (E, 2): per-env reset keys instead of
+    `episode_keys(seed, E)`, e.g. C copies of one episode sharing its key (the oracle)."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if slopes is not None and np.shape(slopes) != (episodes, 2):
+        raise ValueError(f"slopes must have shape ({episodes}, 2), got {np.shape(slopes)}")
+    if actions is not None:
+        size = FootstepEnv.sizes_only(env_cfg)["action_size"]
+        if np.ndim(actions) != 3 or np.shape(actions)[0] != episodes or np.shape(actions)[2] != size:
+            raise ValueError(f"actions must have shape ({episodes}, T, {size}), got {np.shape(actions)}")
+    if reset_keys is not None and np.shape(reset_keys) != (episodes, 2):
+        raise ValueError(f"reset_keys must have shape ({episodes}, 2), got {np.shape(reset_keys)}")
+    record = max(0, min(record, episodes))
+    env, reset, run_chunk = episode_program(env_cfg, agent, record, chunk, actions is not None)
+    state = reset(episode_keys(seed, episodes) if reset_keys is None else jnp.asarray(reset_keys),
+                  None if slopes is None else jnp.asarray(slopes, jnp.float32))
+    push_step = jnp.full((episodes,), -1, jnp.int32)
+    push_force = jnp.zeros((episodes, 3))
+    push_body = jnp.asarray(env.push_bodies)[0]
+    if forced_push is not None:
+        push_step = jnp.asarray(forced_push.step, jnp.int32)
+        push_force = jnp.asarray(forced_push.force, jnp.float32)
+        push_body = jnp.asarray(env.push_bodies)[forced_push.body]
+    inputs = (push_step, push_force, push_body,
+              None if actions is None else jnp.asarray(actions, jnp.float32))
+
+    z = jnp.zeros((episodes,))
+    acc = dict(steps=z, interventions=z, com_vel_error_sum=z, success=z, timeout=z,
+               p_act_after_push_sum=z, p_act_after_push_n=z, p_act_quiet_sum=z, p_act_quiet_n=z,
+               steps_since_push=jnp.full((episodes,), 1e9), **{f"reason/{r}": z for r in REASONS})
+    det = jax.vmap(lambda _: _init_detect())(z)
+    finished = jnp.zeros((episodes,), bool)
+
+    carry = (state, finished, acc, det, jax.random.PRNGKey(seed + 1), jnp.zeros((), jnp.int32))
+    traces, t0 = [], time.time()
+    while True:
+        carry, rec = run_chunk(carry, inputs)
+        traces.append(jax.device_get(rec))
+        done_count = int(jnp.sum(carry[1]))
+        steps = int(carry[5])
+        if log:
+            log(f"[eval] agent step {steps}: {done_count}/{episodes} episodes ended "
+                f"({time.time() - t0:.0f} s)")
+        if done_count == episodes or steps >= env_cfg.max_agent_steps + chunk:
+            break
+    state, finished, acc, det = carry[:4]
+    plan = state.pipeline_state.walker.controller.plan
+    nominal = state.pipeline_state.nominal_plan
+    dev = jnp.linalg.norm(plan.pose[..., :2] - nominal.pose[..., :2], axis=-1)  # (E, S)
+    real = jnp.arange(dev.shape[1])[None, :] < plan.num_steps[:, None]
+    out = {k: np.asarray(v) for k, v in acc.items()}
+    out["finished"] = np.asarray(finished)
+    out["footstep_dev_max"] = np.asarray(jnp.max(jnp.where(real, dev, 0.0), axis=1))
+    out["footstep_dev_mean"] = np.asarray(jnp.sum(jnp.where(real, dev, 0.0), axis=1)
+                                          / jnp.maximum(plan.num_steps, 1))
+    out["detect"] = {k: np.asarray(v) for k, v in det.items()}
+    out["trace"] = {k: np.concatenate([t[k] for t in traces], axis=0).swapaxes(0, 1)
+                    for k in traces[0]}  # (record, steps, ...)
+    out["plan_pose"] = np.asarray(plan.pose[:record])
+    out["plan_support_left"] = np.asarray(plan.support_left[:record])
+    out["nominal_pose"] = np.asarray(nominal.pose[:record])
+    out["num_steps"] = np.asarray(plan.num_steps[:record])
+    out["slope"] = np.asarray(state.pipeline_state.disturbance.slope)
+    out["wall_s"] = time.time() - t0
+    out["env"] = env
+    return out
+
+
+def _bcast(mask, x):
+    return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+
+
+def summarize(res: dict) -> dict:
+    """metrics.json of one evaluation (all episodes of the batch)."""
+    n = len(res["success"])
+    succ = int(np.sum(res["success"] > 0))
+    lo, hi = wilson_interval(succ, n)
+    det = res["detect"]
+    pushes_detected = int(det["detected"].sum())
+    pushes_missed = int(det["missed"].sum())
+    quiet = int(det["quiet_ticks"].sum())
+    steps = np.maximum(res["steps"], 1)
+    return {
+        "episodes": n,
+        "successes": succ,
+        "success_rate": succ / n,
+        "success_rate_ci95": [lo, hi],
+        "timeouts": int(np.sum(res["timeout"] > 0)),
+        "unfinished": int(np.sum(~res["finished"])),
+        "falls_by_reason": {r: int(np.sum(res[f"reason/{r}"] > 0)) for r in REASONS},
+        "footstep_deviation_m": {"mean": float(np.mean(res["footstep_dev_mean"])),
+                                 "max": float(np.max(res["footstep_dev_max"]))},
+        "com_velocity_error_mps": {"mean": float(np.mean(res["com_vel_error_sum"] / steps))},
+        "gate_p_act": _gate_stats(res),
+        "interventions_per_episode": float(np.mean(res["interventions"])),
+        "intervention_fraction": float(np.sum(res["interventions"]) / np.sum(steps)),
+        "pushes_per_episode": float(np.mean(det["pushes"])),
+        "agent_steps_per_episode": float(np.mean(res["steps"])),
+        "residual_observer": {
+            "pushes_detected": pushes_detected, "pushes_missed": pushes_missed,
+            "mean_detection_delay_ticks": (float(det["delay_sum"].sum()) / pushes_detected
+                                           if pushes_detected else None),
+            "flag_rate_quiet_ticks": float(det["quiet_flags"].sum()) / quiet if quiet else None,
+            "quiet_ticks": quiet, "horizon_ticks": DETECTION_HORIZON_TICKS},
+        "wall_s": res["wall_s"],
+        "device": str(jax.devices()[0].device_kind),
+    }
+
+
+def _gate_stats(res: dict) -> dict:
+    """Mean p(act) after pushes and on quiet walking (all episodes; 0 for a policy
+    without a gate), and their ratio."""
+    n_after, n_quiet = float(np.sum(res["p_act_after_push_n"])), float(np.sum(res["p_act_quiet_n"]))
+    after = float(np.sum(res["p_act_after_push_sum"])) / n_after if n_after else None
+    quiet = float(np.sum(res["p_act_quiet_sum"])) / n_quiet if n_quiet else None
+    return {"after_push": after, "quiet": quiet,
+            "after_push_steps": int(n_after), "quiet_steps": int(n_quiet),
+            "after_push_steps_window": GATE_AFTER_PUSH, "quiet_after_steps": GATE_QUIET_AFTER,
+            "ratio": after / quiet if after is not None and quiet else None}
+
+
+def run_scenario(agent: Agent, scenario: str, episodes: int, seed: int = 0, record: int = 1,
+                 residual_gate: bool = False, chunk: int = 20, log=None, **overrides) -> tuple[dict, dict]:
+    """(metrics, raw results) of `episodes` episodes of a named scenario."""
+    cfg = scenario_env_config(agent, scenario, residual_gate=residual_gate, **overrides)
+    res = run_episodes(cfg, agent, episodes, seed=seed, record=record, chunk=chunk, log=log)
+    metrics = summarize(res)
+    metrics.update({"scenario": scenario, "agent": agent.name, "residual_gate": residual_gate,
+                    "residual_threshold": cfg.residual.residual_threshold, "seed": seed})
+    return metrics, res
+
+
+# ---- sweeps ---------------------------------------------------------------------------
+
+def slope_for_direction(direction: str, angle_rad: float) -> tuple[float, float]:
+    """(tilt about x, tilt about y) of a floor RISING along `direction` (+X: uphill when
+    walking forward). disturbances.tilted_gravity: tilt_y > 0 pulls towards -x (so +X is
+    uphill), tilt_x > 0 pulls towards +y (so -Y is uphill)."""
+    table = {"+X": (0.0, angle_rad), "-X": (0.0, -angle_rad), "+Y": (-angle_rad, 0.0),
+             "-Y": (angle_rad, 0.0)}
+    if direction not in table:
+        raise ValueError(f"unknown slope direction {direction!r}; choose from {list(table)}")
+    return table[direction]
+
+
+def _limits(values, ok_all, ok_any):
+    """Largest grid value up to which every point passes (all / any episode succeeds)."""
+    out = {}
+    for name, ok in (("all", ok_all), ("any", ok_any)):
+        best = 0.0
+        for v, good in sorted(zip(values, ok, strict=True)):
+            if not good:
+                break
+            best = v
+        out[name] = best
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepGrid:
+    """The episodes of a slope or push sweep, point by point: point k is episodes
+    k * episodes_per_point ... (k + 1) * episodes_per_point - 1, points ordered direction
+    by direction, each over `values`. `slopes` (slope) or `forced_push` (push) are the
+    per-episode inputs of `run_episodes` (or of the footstep-search oracle)."""
+
+    kind: str  # "slope" | "push"
+    directions: tuple  # slope: direction names; push: angles, rad
+    values: tuple  # slope: angles, deg; push: forces, N
+    episodes_per_point: int
+    slopes: np.ndarray | None = None  # (E, 2)
+    forced_push: ForcedPush | None = None
+    meta: dict = dataclasses.field(default_factory=dict)  # keys of the sweep's output (push: body, push_step)
+
+    @property
+    def points(self) -> list:
+        return [(d, v) for d in self.directions for v in self.values]
+
+    @property
+    def episodes(self) -> int:
+        return len(self.points) * self.episodes_per_point
+
+    def tables(self, success: np.ndarray) -> tuple[list, dict]:
+        """(table rows, limits per direction: all / any) of per-episode success (E,)."""
+        points = self.points
+        ok = (np.asarray(success) > 0).reshape(len(points), self.episodes_per_point)
+        table, limits = [], {}
+        for d in self.directions:
+            rows = [(v, ok[points.index((d, v))]) for v in self.values]
+            if self.kind == "slope":
+                key, head, value_key = d, {"direction": d}, "angle_deg"
+            else:
+                deg = round(math.degrees(d), 3)
+                key, head, value_key = str(deg), {"direction_deg": deg}, "force_n"
+            for v, o in rows:
+                table.append({**head, value_key: v, "successes": int(o.sum()),
+                              "episodes": self.episodes_per_point})
+            limits[key] = _limits([v for v, _ in rows], [o.all() for _, o in rows],
+                                  [o.any() for _, o in rows])
+        return table, limits
+
+
+def slope_sweep_grid(angles_deg, episodes_per_point: int, directions=SLOPE_DIRECTIONS) -> SweepGrid:
+    """The episodes of `sweep_slope`: every (direction, angle) x episodes_per_point."""
+    angles = [float(a) for a in angles_deg]
+    if not angles or min(angles) < 0:
+        raise ValueError(f"angles must be a non-empty list of degrees >= 0, got {angles_deg!r}")
+    grid = SweepGrid("slope", tuple(directions), tuple(angles), episodes_per_point)
+    slopes = np.array([slope_for_direction(d, math.radians(a)) for d, a in grid.points
+                       for _ in range(episodes_per_point)], np.float32)
+    return dataclasses.replace(grid, slopes=slopes)
+
+
+# the bodies a sweep may push: indices into PUSH_BODY_NAMES (FootstepEnv.push_bodies)
+PUSH_BODIES = {name: PUSH_BODY_NAMES.index(name) for name in ("torso", "base")}
+
+
+def push_sweep_grid(forces_n, episodes_per_point: int, directions: int = 8, push_step: int = 40,
+                    body: str = "torso") -> SweepGrid:
+    """The episodes of `sweep_push`: every (direction, force) x episodes_per_point; episode
+    e of a point is pushed at agent step push_step + e % 5."""
+    forces = [float(f) for f in forces_n]
+    if not forces or min(forces) < 0:
+        raise ValueError(f"forces must be a non-empty list of N >= 0, got {forces_n!r}")
+    if directions < 1:
+        raise ValueError(f"directions must be >= 1, got {directions}")
+    if body not in PUSH_BODIES:
+        raise ValueError(f"push body {body!r}: choose one of {sorted(PUSH_BODIES)}")
+    angles = tuple(2 * math.pi * k / directions for k in range(directions))
+    grid = SweepGrid("push", angles, tuple(forces), episodes_per_point)
+    force = np.array([[f * math.cos(a), f * math.sin(a), 0.0]
+                      for a, f in grid.points for _ in range(episodes_per_point)], np.float32)
+    step = np.array([push_step + e % 5 for _ in grid.points for e in range(episodes_per_point)], np.int32)
+    return dataclasses.replace(grid, forced_push=ForcedPush(step=step, force=force, body=PUSH_BODIES[body]),
+                               meta={"body": body, "push_step": push_step})
+
+
+def sweep_slope(agent: Agent, angles_deg, episodes_per_point: int, plan: str = "straight",
+                directions=SLOPE_DIRECTIONS, seed: int = 0, log=None, **overrides) -> dict:
+    """Maximum supported slope per direction (report Figs. 22-23), no pushes: every grid
+    point (direction x angle) x episodes runs in ONE batch."""
+    grid = slope_sweep_grid(angles_deg, episodes_per_point, directions)
+    cfg = _sweep_env_config(agent, plan, **overrides)
+    res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, slopes=grid.slopes, log=log)
+    table, limits = grid.tables(res["success"])
+    return {"kind": "slope", "agent": agent.name, "plan": plan, "unit": "deg", "table": table,
+            "limits": limits, "episodes_per_point": episodes_per_point, "wall_s": res["wall_s"],
+            "device": str(jax.devices()[0].device_kind)}
+
+
+def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int = 8,
+               plan: str = "straight", push_step: int = 40, body: str = "torso", seed: int = 0,
+               log=None, **overrides) -> dict:
+    """Maximum push per horizontal direction (report Fig. 24): one push of each magnitude
+    on `body` (at its CoM, horizontal, for push_ticks) on a flat floor, no other
+    disturbance; every point x episode in one batch. The walk itself is deterministic, so
+    the episodes of a point differ by WHEN they are pushed: episode e at agent step
+    push_step + e % 5, a spread over the phases of half a step."""
+    grid = push_sweep_grid(forces_n, episodes_per_point, directions, push_step, body)
+    cfg = _sweep_env_config(agent, plan, **overrides)
+    res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, forced_push=grid.forced_push, log=log)
+    table, limits = grid.tables(res["success"])
+    return {"kind": "push", "agent": agent.name, "plan": plan, **grid.meta, "unit": "N", "table": table,
+            "limits": limits, "episodes_per_point": episodes_per_point,
+            "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
+
+
+__all__ = ["Agent", "nominal_agent", "load_agent", "agent_env_config", "run_episodes", "run_scenario",
+           "summarize", "sweep_slope", "sweep_push", "wilson_interval", "slope_for_direction", "episode_keys",
+           "SweepGrid", "slope_sweep_grid", "push_sweep_grid"]

@@ -1,0 +1,301 @@
+"""Footstep-search oracle: how much can ANY footstep policy do in a scenario?
+
+For every episode of a scenario (or of a slope / push sweep) the oracle replays that
+episode's own disturbances and searches the agent's action space with the batched
+simulator for an open-loop displacement sequence that completes it. Episode e is the
+episode `evaluate.run_episodes` plays as episode e with the same seed: the same reset key
+(`evaluate.episode_keys`), hence the same plan, slope and push randomness. Pushes are
+drawn from the episode's key (`EnvState.rng`) inside `FootstepEnv.advance`; their
+timing, force and body depend only on that key and on the step timing, which actions
+never change, so every copy of an episode receives the same pushes whatever its actions
+(checked in tests/test_oracle.py).
+
+Why it is an upper bound: a policy maps what it observes to an action, so whatever it
+does in an episode is ONE open-loop action sequence of that episode; the oracle searches
+over all such sequences, knowing the future pushes, which no policy does. Its success
+is the best a search of this budget found, a lower bound on that true optimum: the
+headroom it shows is real (a displacement sequence that completes the episode exists),
+the headroom it does not show may still exist beyond its budget. Candidate 0 of every
+episode is the zero action (the nominal controller), so the oracle's success is >= the
+nominal's by construction; the best candidate per episode is kept across rounds.
+
+Search (per episode, rounds of `candidates` open-loop sequences; actions NORMALISED,
+`EnvConfig.action.action_bound` per unit): score = success first, then agent steps survived.
+Round 0: the zero action plus time-correlated perturbations of it over the whole horizon;
+then, per strategy,
+  * "smooth" (default): perturb the best-so-far on the whole horizon;
+  * "window": perturb the best-so-far only on the agent steps [f - window, f + window / 2)
+    around its failure step f, keeping the actions before (receding as f moves on);
+  * "iid": random shooting, a fresh uniform action every agent step (the baseline).
+Perturbations ("smooth", "window") are piecewise linear in time between knots every
+`knot_every` agent steps (a footstep lasts 7 agent steps at the report's 40 / 30 tick
+timing), knot values N(0, sigma^2) with sigma drawn per candidate from SIGMAS (coarse and
+fine moves in the same round), added to the best and clipped to [-1, 1]. Episodes
+already completed are not simulated again; every simulator call is `batch` envs (one
+compiled program), and the spare slots of the last call of a round go to extra
+candidates of the episodes still searched. A wall-clock budget (`max_s`) stops starting
+rounds.
+
+Which strategy: measured on this 2-core CPU (float32, report physics: 1-tick pushes,
+40 / 30 / 150 timing) on push-sweep episodes (`evaluate.push_sweep_grid`: straight plan,
+one torso push in 8 directions), the same episodes and env budget for every strategy,
+window 20 unless said; episodes completed (nominal -> smooth / window / iid):
+  * push at agent step 20 of 350 / 400 / 450 / 500 N, cut at 50 agent steps (32 episodes),
+    8 candidates x 4 rounds (1024 envs): search seed 0: 15 -> 26 / 25 / 22; seed 1:
+    15 -> 23 / 23 / 21;
+  * push at step 80-84 of 375 / 450 N, cut at 110 (16 episodes; a long quiet prefix, where
+    the window should help most), 8 x 3: 12 -> 15 / 14 / 13;
+  * push at step 40-44 of 500 / 700 N, cut at 70 (16 episodes), 16 x 3, window 30:
+    1 -> 4 / 3 / 5 (too few successes to tell).
+Over the four runs "smooth" rescued 25 nominal failures, "window" 22 and "iid" 18 (of 53;
+differences of one or two episodes per run, within the noise of runs this small): the
+time-correlated searches beat random shooting where successes are not rare, and
+restricting them to the failure window gained nothing, so "smooth" is the default.
+
+The action layout is the approach's (`--approach`, approach3's 3 dims by default): the
+displacement (and approach 3b's xi entry) is searched; with a gate (hybrid) the gate is
+open on every agent step a candidate displaces anything and closed otherwise, so the
+zero action is exactly the nominal agent's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+
+import jax
+import numpy as np
+
+from hrp4_mjx.control import controller as ctl
+from hrp4_mjx.harness import evaluate
+from hrp4_mjx.harness.oracle_config import SIGMAS, STRATEGIES, SearchConfig
+from hrp4_mjx.rl.env import FootstepEnv
+from hrp4_mjx.rl.env_config import EnvConfig
+from hrp4_mjx.rl.terminations import REASONS
+
+_CHUNK = 20  # agent steps per compiled simulator call (run_episodes' default)
+
+
+@functools.cache
+def _open_loop_agent() -> evaluate.Agent:
+    """The Agent handed to run_episodes with open-loop actions: never asked to act; one
+    object, so every oracle call reuses run_episodes' compiled program."""
+    def act(obs, key):
+        raise AssertionError("open-loop evaluation does not call act")
+    return evaluate.Agent(name="oracle", env_cfg=EnvConfig(), act=act)
+
+
+def searched_dims(env_cfg: EnvConfig) -> int:
+    """Action entries the oracle searches: the displacement (3) and approach 3b's xi."""
+    return 3 + int(env_cfg.action.learn_xi)
+
+
+def full_actions(searched: np.ndarray, env_cfg: EnvConfig) -> np.ndarray:
+    """(..., T, A) env actions from searched entries (..., T, searched_dims): a gate entry
+    (hybrid layout) open (+1) where the displacement is non-zero, closed (-1) elsewhere."""
+    if not env_cfg.action.gate:
+        return searched
+    acting = np.any(searched[..., :3] != 0, axis=-1, keepdims=True)
+    return np.concatenate([searched, np.where(acting, 1.0, -1.0).astype(searched.dtype)], axis=-1)
+
+
+def horizon_steps(env: FootstepEnv) -> int:
+    """Agent steps until the plan is completed (step index n - 3), capped by
+    max_agent_steps: actions beyond it cannot matter."""
+    if not env.cfg.evaluation.eval_plan:
+        raise ValueError("the oracle needs an evaluation config (EnvConfig.evaluation.eval_plan set)")
+    plan = ctl.build_plan(env.ctrl, env.cfg.evaluation.eval_plan)
+    end = int(plan.start_tick[int(plan.num_steps) - 3])
+    return int(min(env.cfg.max_agent_steps, math.ceil(end / env.cfg.action.ticks_per_step) + 1))
+
+
+def smooth_noise(rng: np.random.Generator, n: int, horizon: int, dims: int, knot_every: int) -> np.ndarray:
+    """(n, T, D) N(0, 1) knots every `knot_every` steps (random phase), linear in between."""
+    # t below (horizon + knot_every - 2) / knot_every: knots up to one past its floor
+    knots = rng.standard_normal((n, (horizon + knot_every - 2) // knot_every + 2, dims)).astype(np.float32)
+    t = (np.arange(horizon)[None, :] + rng.integers(0, knot_every, (n, 1))) / knot_every
+    i = np.floor(t).astype(np.int64)
+    w = (t - i)[..., None].astype(np.float32)
+    rows = np.arange(n)[:, None]
+    return knots[rows, i] * (1 - w) + knots[rows, i + 1] * w
+
+
+def propose(rng: np.random.Generator, best: np.ndarray, fail_step: np.ndarray, search: SearchConfig,
+            explore: bool) -> np.ndarray:
+    """Candidates (N, T, D) around best (N, T, D) (one row per candidate, already repeated),
+    fail_step (N,): the best's agent steps survived. explore: round 0 (no failure step
+    known yet: the whole horizon is perturbed)."""
+    n, horizon, dims = best.shape
+    if search.strategy == "iid":
+        return rng.uniform(-1.0, 1.0, best.shape).astype(np.float32)
+    sigma = rng.choice(np.asarray(SIGMAS, np.float32), n)[:, None, None]
+    noise = smooth_noise(rng, n, horizon, dims, search.knot_every) * sigma
+    if search.strategy == "window" and not explore:
+        t = np.arange(horizon)[None, :]
+        f = fail_step[:, None]
+        noise = noise * ((t >= f - search.window) & (t < f + search.window // 2))[..., None]
+    return np.clip(best + noise, -1.0, 1.0).astype(np.float32)
+
+
+def _outcomes(res: dict) -> tuple[np.ndarray, np.ndarray, list]:
+    """(success (N,) bool, agent steps (N,) int, end reason per env) of run_episodes."""
+    success = res["success"] > 0
+    reasons = []
+    for i in range(len(success)):
+        if success[i]:
+            reasons.append("timeout" if res["timeout"][i] > 0 else "completed")
+        else:
+            reasons.append(next((r for r in REASONS if res[f"reason/{r}"][i] > 0), "unfinished"))
+    return success, res["steps"].astype(np.int64), reasons
+
+
+def run_oracle(env_cfg: EnvConfig, episodes: int, seed: int = 0, search: SearchConfig | None = None,
+               slopes: np.ndarray | None = None, forced_push: evaluate.ForcedPush | None = None,
+               log=None) -> dict:
+    """Search every episode of `run_episodes(env_cfg, ., episodes, seed, slopes=,
+    forced_push=)` (see the module docstring). Returns per-episode arrays: nominal_*
+    (candidate 0, the zero action), success / steps / reason / round of the best
+    candidate, its actions (E, T, A), candidates simulated; plus per-round totals."""
+    search = search or SearchConfig()
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if slopes is not None and np.shape(slopes) != (episodes, 2):
+        raise ValueError(f"slopes must have shape ({episodes}, 2), got {np.shape(slopes)}")
+    if forced_push is not None and np.shape(forced_push.step) != (episodes,):
+        raise ValueError(f"forced_push.step must have shape ({episodes},), got {np.shape(forced_push.step)}")
+    agent = _open_loop_agent()
+    env = evaluate.episode_program(env_cfg, agent, 0, _CHUNK, True)[0]  # the env run_episodes uses
+    horizon, dims = horizon_steps(env), searched_dims(env_cfg)
+    keys = np.asarray(evaluate.episode_keys(seed, episodes))
+    rng = np.random.default_rng(search.seed)
+    cands = search.candidates
+    batch = min(search.batch, episodes * cands)  # one env count for every call: one compile
+
+    best = np.zeros((episodes, horizon, dims), np.float32)
+    best_success = np.zeros(episodes, bool)
+    best_steps = np.zeros(episodes, np.int64)
+    best_round = np.zeros(episodes, np.int64)
+    best_reason = [""] * episodes
+    simulated = np.zeros(episodes, np.int64)
+    nominal, history, t0 = None, [], time.time()
+    for rnd in range(search.rounds):
+        todo = np.flatnonzero(~best_success) if rnd else np.arange(episodes)
+        if not len(todo):
+            break
+        if rnd and search.max_s is not None and time.time() - t0 > search.max_s:
+            if log:
+                log(f"[oracle] wall-clock budget {search.max_s:g} s spent: stopping after {rnd} rounds")
+            break
+        t_round = time.time()
+        calls = -(-len(todo) * cands // batch)
+        counts = np.full(len(todo), calls * batch // len(todo))
+        counts[: calls * batch % len(todo)] += 1  # spare slots: extra candidates, never padding
+        owner = np.repeat(todo, counts)  # (calls * batch,) episode of each env
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # each episode's first slot
+        cand = propose(rng, best[owner], best_steps[owner], search, explore=rnd == 0)
+        if rnd == 0:
+            cand[first] = 0.0  # candidate 0: the zero action, the nominal controller
+        success = np.zeros(len(owner), bool)
+        steps = np.zeros(len(owner), np.int64)
+        reasons = []
+        for c in range(calls):
+            sl = slice(c * batch, (c + 1) * batch)
+            own = owner[sl]
+            push = None if forced_push is None else evaluate.ForcedPush(
+                step=np.asarray(forced_push.step)[own], force=np.asarray(forced_push.force)[own],
+                body=forced_push.body)
+            res = evaluate.run_episodes(env_cfg, agent, batch, seed=seed, record=0,
+                                        slopes=None if slopes is None else np.asarray(slopes)[own],
+                                        forced_push=push, chunk=_CHUNK, reset_keys=keys[own],
+                                        actions=full_actions(cand[sl], env_cfg))
+            success[sl], steps[sl], r = _outcomes(res)
+            reasons += r
+            if log:
+                log(f"[oracle] round {rnd} call {c + 1}/{calls}: {int(success[sl].sum())}/{batch} "
+                    f"candidates completed ({time.time() - t0:.0f} s)")
+        if rnd == 0:
+            nominal = {"success": success[first].copy(), "steps": steps[first].copy(),
+                       "reason": [reasons[i] for i in first]}
+        # per episode, the best of this round's candidates (first one on ties: candidate 0
+        # in round 0, so a nominal success stays the zero action) against the best so far
+        score = success.astype(np.int64) * 10**9 + steps
+        for e, lo, n in zip(todo, first, counts, strict=True):
+            i = lo + int(np.argmax(score[lo:lo + n]))
+            simulated[e] += n
+            if rnd == 0 or (success[i], steps[i]) > (best_success[e], best_steps[e]):
+                best[e], best_success[e], best_steps[e] = cand[i], success[i], steps[i]
+                best_round[e], best_reason[e] = rnd, reasons[i]
+        history.append({"round": rnd, "episodes_searched": int(len(todo)), "envs": int(len(owner)),
+                        "oracle_successes": int(best_success.sum()), "wall_s": time.time() - t_round})
+        if log:
+            log(f"[oracle] round {rnd}: {int(best_success.sum())}/{episodes} episodes completed "
+                f"(nominal {int(nominal['success'].sum())})")
+    return {"nominal_success": nominal["success"], "nominal_steps": nominal["steps"],
+            "nominal_reason": nominal["reason"], "success": best_success, "steps": best_steps,
+            "reason": best_reason, "found_round": best_round, "candidates_simulated": simulated,
+            "actions": full_actions(best, env_cfg), "horizon": horizon, "history": history,
+            "wall_s": time.time() - t0}
+
+
+def summarize(res: dict, search: SearchConfig, **meta) -> dict:
+    """oracle.json: totals (Wilson 95% intervals), the search's settings and per-episode
+    results; `meta` (scenario, seed, ...) first."""
+    n = len(res["success"])
+
+    def total(success):
+        k = int(np.sum(success))
+        return {"successes": k, "success_rate": k / n,
+                "success_rate_ci95": list(evaluate.wilson_interval(k, n))}
+
+    per_episode = [{"episode": e, "nominal_success": bool(res["nominal_success"][e]),
+                    "nominal_steps": int(res["nominal_steps"][e]), "nominal_reason": res["nominal_reason"][e],
+                    "oracle_success": bool(res["success"][e]), "best_steps": int(res["steps"][e]),
+                    # the search's score, compared lexicographically
+                    "best_score": [int(res["success"][e]), int(res["steps"][e])],
+                    "best_reason": res["reason"][e], "found_round": int(res["found_round"][e]),
+                    "candidates_simulated": int(res["candidates_simulated"][e])} for e in range(n)]
+    return {**meta, "episodes": n, "nominal": total(res["nominal_success"]), "oracle": total(res["success"]),
+            "improved_episodes": int(np.sum(res["success"] & ~res["nominal_success"])),
+            "candidates": search.candidates, "rounds": search.rounds,
+            "search": dataclasses.asdict(search), "horizon_agent_steps": res["horizon"],
+            "rounds_run": len(res["history"]), "history": res["history"], "per_episode": per_episode,
+            "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
+
+
+def oracle_scenario(scenario: str, episodes: int, seed: int = 0, search: SearchConfig | None = None,
+                    approach: str = "approach3", log=None, **overrides) -> tuple[dict, dict]:
+    """(oracle.json, raw results) of a named scenario's episodes 0..episodes-1."""
+    search = search or SearchConfig()
+    cfg = evaluate.scenario_env_config(evaluate.nominal_agent(approach), scenario, **overrides)
+    res = run_oracle(cfg, episodes, seed=seed, search=search, log=log)
+    return summarize(res, search, scenario=scenario, approach=approach, seed=seed), res
+
+
+def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0,
+                 search: SearchConfig | None = None, approach: str = "approach3", log=None,
+                 **overrides) -> tuple[dict, list, dict]:
+    """(oracle.json, [nominal sweep, oracle sweep], raw results) on a slope / push sweep's
+    episodes (`evaluate.slope_sweep_grid` / `push_sweep_grid`, the ones `sweep_slope` /
+    `sweep_push` run). The two sweeps have `sweep_<kind>`'s shape (table, limits all /
+    any per direction): the nominal's from candidate 0, the oracle's from its best."""
+    search = search or SearchConfig()
+    cfg = evaluate._sweep_env_config(evaluate.nominal_agent(approach), plan, **overrides)
+    res = run_oracle(cfg, grid.episodes, seed=seed, search=search, slopes=grid.slopes,
+                     forced_push=grid.forced_push, log=log)
+    sweeps = []
+    for name, success in (("oracle-nominal", res["nominal_success"]), ("oracle", res["success"])):
+        table, limits = grid.tables(success)
+        sw = {"kind": grid.kind, "agent": name, "plan": plan, **grid.meta,
+              "unit": "deg" if grid.kind == "slope" else "N", "table": table, "limits": limits,
+              "episodes_per_point": grid.episodes_per_point,
+              "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
+        sweeps.append(sw)
+    meta = {"scenario": f"sweep-{grid.kind}", "plan": plan, "approach": approach, "seed": seed,
+            "limits": {"nominal": sweeps[0]["limits"], "oracle": sweeps[1]["limits"]}}
+    return summarize(res, search, **meta), sweeps, res
+
+
+__all__ = ["SearchConfig", "STRATEGIES", "SIGMAS", "run_oracle", "summarize", "oracle_scenario",
+           "oracle_sweep", "propose", "smooth_noise", "full_actions", "searched_dims", "horizon_steps"]

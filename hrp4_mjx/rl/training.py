@@ -1,0 +1,457 @@
+"""Training: brax PPO on the footstep environment (env.FootstepEnv), in a run folder that
+survives interruptions.
+
+`train(TrainConfig, out_dir)`:
+  out_dir/config.json          resolved TrainConfig + EnvConfig (what was trained; the env
+                               nested by sub-config, {"robot": ..., "action": {...}, ...})
+  out_dir/checkpoints/<step>/  orbax checkpoints (brax's format: normalizer, policy, value
+                               params + the network config), one per evaluation
+  out_dir/metrics.csv          one row per evaluation: step, steps/s, every metric
+  out_dir/train_metrics.csv    the training envs' episodes (level, success, rewards)
+  out_dir/tb/                  TensorBoard events of the same
+  out_dir/summary.json         final evaluation summary
+
+`resume=True` restarts from the newest checkpoint in out_dir: the parameters and the
+observation normaliser are restored (brax restores no optimiser state: Adam's moments
+restart), the step counter continues from the checkpoint's step, and only the remaining
+timesteps are trained. Progress lost by an interruption is at most one evaluation
+interval (num_timesteps / num_evals). The training envs' curriculum states live inside
+brax's training loop, out of reach of the checkpoint callback, so a resumed run restarts
+every training env at the run's last logged mean training level (train_metrics.csv,
+rounded; experience 0) instead of at start_level; the evaluation envs keep start_level,
+so the evaluation rows of the original and the resumed run stay comparable.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+
+import jax
+from brax.training import checkpoint as brax_checkpoint  # noqa: E402
+from brax.training.acme import running_statistics  # noqa: E402
+from brax.training.agents.ppo import networks as ppo_networks  # noqa: E402
+from brax.training.agents.ppo import train as ppo  # noqa: E402
+
+from hrp4_mjx.compat import install_brax_shims
+from hrp4_mjx.control.validation import (
+    boolean,
+    half_open_unit,
+    int_at_least,
+    non_negative,
+    one_of,
+    optional,
+    positive,
+    validate,
+)
+from hrp4_mjx.rl.env_config import APPROACHES, EnvConfig, env_config_from_dict, make_env_config
+
+PRESETS = tuple(APPROACHES)
+
+
+def _on_gpu() -> bool:
+    return jax.default_backend() in ("gpu", "cuda", "rocm")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """PPO settings (report / DESIGN defaults) and the run's size. None = device default."""
+
+    preset: str = "approach3"
+    num_envs: int | None = None  # GPU 4096, CPU 16
+    num_timesteps: int | None = None  # GPU 20M agent steps, CPU 30k
+    seed: int = 0
+    learning_rate: float = 1e-3
+    entropy_cost: float = 0.01
+    discounting: float = 0.99
+    gae_lambda: float = 0.95
+    clipping_epsilon: float = 0.2
+    # brax's PPO loss weighs the value loss by 0.5 (x0.5 of the MSE): the report's w_C = 0.5
+    num_updates_per_batch: int = 4  # epochs per rollout (report: 2-10)
+    num_minibatches: int | None = None  # GPU 32, CPU 4
+    unroll_length: int = 20
+    batch_size: int | None = None  # GPU 1024, CPU 16
+    reward_scaling: float = 0.01  # rewards are O(1-100) per step, penalties -300
+    normalize_observations: bool = True
+    # zero the policy's action layer at init, so the untrained agent IS the nominal
+    # controller (deterministic action 0, hybrid gate closed); False = the report's random
+    # init. See policy.PolicyMLP.
+    zero_action_layer: bool = False
+    num_evals: int = 10  # also the checkpoint interval
+    # brax's evaluator (num_eval_envs episodes from start_level, deterministic policy) at
+    # step 0 and after every interval: metrics.csv's eval/* columns and summary.json's
+    # final_eval. False skips it and its compile (on an H100 the step-0 evaluation took
+    # 112 s, its compile included): for a time-boxed GPU run whose agents are judged by
+    # `eval scenario` afterwards. The checkpoints, the time budget and the training
+    # envs' rows (train_metrics.csv) are unchanged; metrics.csv then holds brax's
+    # training/* rows (losses, sps) only.
+    run_evals: bool = True
+    num_eval_envs: int | None = None  # GPU 256, CPU 8
+    # episode statistics of the TRAINING envs (their own curriculum levels, success, every
+    # reward term) into train_metrics.csv / TensorBoard, through brax's episode logger;
+    # the evaluation rows (metrics.csv) come from brax's evaluator, whose episodes
+    # restart from start_level
+    log_training_metrics: bool = True
+    training_metrics_steps: int | None = None  # env steps between those rows; None = every PPO step
+    # wall-clock budget (s, from the start of train(), compiles included): checked at the
+    # end of every interval (brax's progress_fn, with or without its evaluation), after that
+    # interval's checkpoint is written, so the run stops cleanly at the first interval end
+    # past the budget (up to one interval late) with the newest
+    # checkpoint as its result. None = train all num_timesteps.
+    max_train_s: float | None = None
+    env_overrides: tuple = ()  # (key, value) pairs for EnvConfig
+
+    def resolved(self) -> "TrainConfig":
+        gpu = _on_gpu()
+        defaults = dict(num_envs=4096 if gpu else 16, num_timesteps=20_000_000 if gpu else 30_000,
+                        num_minibatches=32 if gpu else 4, batch_size=1024 if gpu else 16,
+                        num_eval_envs=256 if gpu else 8)
+        return dataclasses.replace(self, **{k: (getattr(self, k) if getattr(self, k) is not None else v)
+                                            for k, v in defaults.items()})
+
+    def __post_init__(self):
+        validate(self, _TRAIN_RULES)
+        self.env_config()  # validates the env overrides too
+
+    def env_config(self) -> EnvConfig:
+        """The preset's EnvConfig with env_overrides (flat keys, routed to their sub-configs)."""
+        return make_env_config(self.preset, **dict(self.env_overrides))
+
+    def check_batch(self, devices: int) -> None:
+        """brax's divisibility rules, with the values that break them."""
+        c = self.resolved()
+        if c.num_envs % devices:
+            raise ValueError(f"num_envs = {c.num_envs} must be divisible by the {devices} local devices")
+        if c.batch_size % devices:
+            raise ValueError(f"batch_size = {c.batch_size} must be divisible by the {devices} local devices "
+                             f"(each device takes batch_size / devices samples of every minibatch)")
+        if (c.batch_size * c.num_minibatches) % c.num_envs:
+            raise ValueError(f"batch_size * num_minibatches = {c.batch_size} * {c.num_minibatches} must be "
+                             f"divisible by num_envs = {c.num_envs}")
+
+
+_TRAIN_RULES = {
+    "preset": one_of(PRESETS),
+    **{name: optional(int_at_least(1), "the device's default")
+       for name in ("num_envs", "num_timesteps", "num_minibatches", "batch_size", "num_eval_envs")},
+    **{name: positive for name in ("learning_rate", "clipping_epsilon", "reward_scaling")},
+    **{name: half_open_unit for name in ("discounting", "gae_lambda")},
+    "entropy_cost": non_negative,
+    "training_metrics_steps": optional(int_at_least(1), "every PPO step"),
+    "max_train_s": optional(positive, "no budget"),
+    **{name: boolean for name in ("normalize_observations", "log_training_metrics", "zero_action_layer",
+                                  "run_evals")},
+    **{name: int_at_least(1) for name in ("num_updates_per_batch", "unroll_length", "num_evals")},
+}
+
+
+def network_factory(env_cfg: EnvConfig, zero_action_layer: bool = False):
+    """The report's networks: policy and value MLPs 2x64 tanh, no bias on the action layer;
+    the hybrid Gaussian-Bernoulli head when the env has the gate. zero_action_layer only
+    changes the initialisation (a restored checkpoint's parameters replace it)."""
+    import functools
+
+    from hrp4_mjx.rl import policy
+
+    make = policy.make_hybrid_ppo_networks if env_cfg.action.gate else policy.make_standard_ppo_networks
+    return functools.partial(make, zero_action_layer=True) if zero_action_layer else make
+
+
+def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    if not os.path.isdir(ckpt_dir):
+        return None
+    steps = sorted(int(d) for d in os.listdir(ckpt_dir) if d.isdigit())
+    if not steps:
+        return None
+    return os.path.join(ckpt_dir, f"{steps[-1]:012d}"), steps[-1]
+
+
+def append_csv_row(path: str, row: dict) -> None:
+    """Appends row to the CSV at path under the file's own header. A row with columns the
+    header lacks (brax logs only episode/sps while no training episode has ended yet; a
+    resumed run may log in another order) rewrites the file once with the union of the
+    columns, old rows left blank in the new ones: no value is dropped or misaligned."""
+    fields = None
+    if os.path.exists(path):
+        with open(path, newline="") as f:
+            fields = next(csv.reader(f), None)
+    if fields is None:
+        fields = list(row)
+        with open(path, "w", newline="") as f:
+            csv.DictWriter(f, fieldnames=fields).writeheader()
+    missing = [k for k in row if k not in fields]
+    if missing:
+        with open(path, newline="") as f:
+            old_rows = list(csv.DictReader(f))
+        fields = fields + missing
+        tmp = path + ".tmp"
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            # a half-written last line can carry more fields than the header (key None)
+            writer.writerows({k: v for k, v in r.items() if k is not None} for r in old_rows)
+        os.replace(tmp, path)
+    with open(path, "a", newline="") as f:
+        csv.DictWriter(f, fieldnames=fields).writerow(row)
+
+
+class TimeBudgetReached(Exception):
+    """Raised by the logger at the first evaluation past TrainConfig.max_train_s."""
+
+
+class _Logger:
+    """metrics.csv (evaluations), train_metrics.csv (training episodes), TensorBoard, and a
+    progress line with ETA. With `max_train_s`, raises TimeBudgetReached at the first
+    evaluation past it (brax calls policy_params_fn, our checkpoint, before progress_fn)."""
+
+    def __init__(self, run_dir: str, total_steps: int, step_offset: int, verbose: bool = True,
+                 max_train_s: float | None = None):
+        self.run_dir, self.total, self.offset, self.verbose = run_dir, total_steps, step_offset, verbose
+        self.max_train_s = max_train_s
+        self.csv_path = os.path.join(run_dir, "metrics.csv")
+        self.train_csv_path = os.path.join(run_dir, "train_metrics.csv")
+        self.t0 = time.time()
+        self.last = {"eval": (self.t0, step_offset), "train": (self.t0, step_offset)}
+        self.train_level = None
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(os.path.join(run_dir, "tb"))
+        except ImportError:  # tensorboardX is a dependency; keep training if it is absent
+            self.tb = None
+        self.rows = []
+        self.train_rows = []
+
+    def __call__(self, step: int, metrics: dict):
+        step = int(step) + self.offset
+        kind = "train" if any(k.startswith("episode/") for k in metrics) else "eval"
+        now = time.time()
+        last_t, last_step = self.last[kind]
+        rate = (step - last_step) / max(now - last_t, 1e-9)
+        self.last[kind] = (now, step)
+        row = {"step": step, "wall_s": now - self.t0, "steps_per_s": rate}
+        row.update({k: float(v) for k, v in metrics.items()})
+        (self.train_rows if kind == "train" else self.rows).append(row)
+        append_csv_row(self.train_csv_path if kind == "train" else self.csv_path, row)
+        if self.tb is not None:
+            for k, v in row.items():
+                if k != "step":
+                    self.tb.add_scalar(k if kind == "eval" else f"train/{k}", v, step)
+            self.tb.flush()
+        if kind == "train":
+            self.train_level = row.get("episode/level")
+            return
+        if self.verbose:
+            self._print_progress(now, step, rate, row)
+        if self.max_train_s is not None and now - self.t0 >= self.max_train_s and step > self.offset:
+            raise TimeBudgetReached(step)
+
+    def _print_progress(self, now, step, rate, row):
+        done = min(step / max(self.total, 1), 1.0)
+        progressed = done - self.offset / max(self.total, 1)
+        eta = f"{(now - self.t0) * (1 - done) / progressed / 60:.1f} min" if progressed > 0 else "-"
+        key = {k: row.get(k) for k in ("eval/episode_reward", "eval/episode_plan_completed",
+                                        "eval/episode_level")}
+        text = " ".join(f"{k.split('/')[-1]}={v:.2f}" for k, v in key.items() if v is not None)
+        if self.train_level is not None:
+            text += f" train_level={self.train_level:.1f}"
+        print(f"\r[train] {100 * done:5.1f}% step {step}/{self.total} {rate:.0f} steps/s "
+              f"ETA {eta} {text}", end="", file=sys.stderr, flush=True)
+
+
+def last_training_level(run_dir: str) -> int | None:
+    """The training envs' mean curriculum level (brax's mean over the last 100 ended
+    training episodes) in the newest row of run_dir's train_metrics.csv that has one,
+    rounded half up; None when no row has a finite level."""
+    path = os.path.join(run_dir, "train_metrics.csv")
+    if not os.path.exists(path):
+        return None
+    levels = []
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            try:
+                v = float(row.get("episode/level") or "nan")
+            except ValueError:  # a half-written line of an interrupted run
+                continue
+            if math.isfinite(v):
+                levels.append(v)
+    return int(math.floor(levels[-1] + 0.5)) if levels else None
+
+
+def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
+    """Trains; returns (make_policy, params, summary dict)."""
+    install_brax_shims()  # brax's PPO calls jax.device_put_replicated (gone from jax 0.10)
+    from hrp4_mjx.rl.env import FootstepEnv
+
+    cfg = cfg.resolved()
+    cfg.check_batch(jax.local_device_count())
+    env_cfg = cfg.env_config()
+    run_dir = os.path.abspath(run_dir)  # orbax saves and restores only absolute paths
+    os.makedirs(run_dir, exist_ok=True)
+    config_path = os.path.join(run_dir, "config.json")
+    resolved = {"train": dataclasses.asdict(cfg), "env": dataclasses.asdict(env_cfg)}
+    restore, offset = None, 0
+    if resume:
+        found = latest_checkpoint(run_dir)
+        if found is None:
+            raise ValueError(f"--resume: no checkpoint under {run_dir}/checkpoints")
+        restore, offset = found
+        with open(config_path) as f:
+            saved = json.load(f)
+        if saved["train"]["preset"] != cfg.preset:
+            raise ValueError(f"--resume: the run was trained with preset {saved['train']['preset']!r}, "
+                             f"not {cfg.preset!r}")
+    with open(config_path, "w") as f:
+        json.dump(resolved, f, indent=2, default=str)
+
+    remaining = cfg.num_timesteps - offset
+    if remaining <= 0:
+        raise ValueError(f"--resume: the checkpoint is at step {offset} >= "
+                         f"num_timesteps = {cfg.num_timesteps}")
+    env = eval_env = FootstepEnv(env_cfg)
+    resumed_level = None
+    if resume and env_cfg.levels.curriculum:
+        resumed_level = last_training_level(run_dir)
+        if resumed_level is None:
+            print(f"[train] --resume: no training level logged in {run_dir}/train_metrics.csv; "
+                  f"the training envs restart at start_level = {env_cfg.levels.start_level}", file=sys.stderr)
+        else:
+            resumed_level = min(max(resumed_level, 0), env_cfg.levels.max_level)
+            # same robot, controller and plan pool (so the same nominal L_des, whose
+            # rollouts are not redone): only the curriculum's starting level differs
+            env = FootstepEnv(env_cfg.replace(start_level=resumed_level),
+                              controller=eval_env.ctrl,
+                              desired_angular_momentum=eval_env.desired_angular_momentum)
+    logger = _Logger(run_dir, cfg.num_timesteps, offset, verbose=progress, max_train_s=cfg.max_train_s)
+    ckpt_root = os.path.join(run_dir, "checkpoints")
+    newest = {}
+
+    def save_params(step, make_policy, params):
+        # named by the global step (brax counts the steps of this call only)
+        save_checkpoint(ckpt_root, int(step) + offset, params)
+        newest.update(make_policy=make_policy, params=params, step=int(step))
+
+    t0 = time.time()
+    try:
+        make_policy, params, _ = _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger,
+                                          save_params)
+    except TimeBudgetReached:
+        make_policy, params = newest["make_policy"], newest["params"]
+    # what was trained is the newest checkpoint's step: brax rounds the run up to whole
+    # training epochs (>= remaining), and a budget hit at the last evaluation has trained
+    # everything already (not cut short)
+    trained = newest["step"]
+    stopped_by_budget = trained < remaining
+    wall = time.time() - t0
+    last = logger.rows[-1] if logger.rows else {}
+    summary = {
+        "preset": cfg.preset, "device": str(jax.devices()[0].device_kind),
+        "num_envs": cfg.num_envs, "num_timesteps": cfg.num_timesteps, "resumed_from_step": offset,
+        "resumed_training_level": resumed_level,
+        "trained_steps": trained, "final_step": offset + trained,
+        "stopped_by_time_budget": stopped_by_budget, "max_train_s": cfg.max_train_s,
+        "train_wall_s": wall, "steps_per_s": trained / wall,
+        "final_eval": {k: v for k, v in last.items() if k.startswith("eval/")},
+        # the training envs' own episodes over the last logging window (curriculum level,
+        # success, reward): what the curriculum reached
+        "final_training_episodes": ({k: v for k, v in logger.train_rows[-1].items()
+                                     if k.startswith("episode/")} if logger.train_rows else {}),
+    }
+    with open(os.path.join(run_dir, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    if progress:
+        print(file=sys.stderr)
+    return make_policy, params, summary
+
+
+def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, save_params):
+    from hrp4_mjx.rl.env import wrap_for_training
+
+    return ppo.train(
+        environment=env,
+        num_timesteps=remaining,
+        episode_length=env_cfg.max_agent_steps,
+        wrap_env_fn=wrap_for_training,
+        num_envs=cfg.num_envs,
+        num_eval_envs=cfg.num_eval_envs,
+        eval_env=eval_env,
+        batch_size=cfg.batch_size,
+        num_minibatches=cfg.num_minibatches,
+        unroll_length=cfg.unroll_length,
+        num_updates_per_batch=cfg.num_updates_per_batch,
+        learning_rate=cfg.learning_rate,
+        entropy_cost=cfg.entropy_cost,
+        discounting=cfg.discounting,
+        gae_lambda=cfg.gae_lambda,
+        clipping_epsilon=cfg.clipping_epsilon,
+        reward_scaling=cfg.reward_scaling,
+        normalize_observations=cfg.normalize_observations,
+        num_evals=cfg.num_evals,
+        run_evals=cfg.run_evals,
+        seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
+        network_factory=network_factory(env_cfg, cfg.zero_action_layer),
+        restore_checkpoint_path=restore,
+        progress_fn=logger,
+        policy_params_fn=save_params,
+        log_training_metrics=cfg.log_training_metrics,
+        training_metrics_steps=cfg.training_metrics_steps,
+    )
+
+
+def save_checkpoint(root: str, step: int, params) -> str:
+    """Orbax checkpoint of (normalizer, policy, value) params at root/<step:012d>, the
+    layout brax's `checkpoint.load` and ppo.train's `restore_checkpoint_path` read.
+    Written to a temporary name and renamed, so an interruption never leaves a
+    half-written newest checkpoint."""
+    from flax.training import orbax_utils
+    from orbax import checkpoint as ocp
+
+    path = os.path.join(os.path.abspath(root), f"{step:012d}")
+    tmp = path + ".tmp"
+    ocp.PyTreeCheckpointer().save(tmp, params, force=True,
+                                  save_args=orbax_utils.save_args_from_target(params))
+    if os.path.exists(path):
+        import shutil
+
+        shutil.rmtree(path)
+    os.replace(tmp, path)
+    return path
+
+
+def load_networks(run_dir: str):
+    """(env_cfg, networks, params, step) from a run's newest checkpoint.
+
+    brax 0.14.2's `checkpoint.load_policy` fails for stock configs, so the networks are
+    rebuilt from the run's config.json (its env config nested, or flat as run folders
+    written before the sub-configs have it) with the same factory, and the parameters
+    (normalizer, policy, value) are restored with orbax through brax's `checkpoint.load`.
+    """
+    run_dir = os.path.abspath(run_dir)  # orbax restores only from absolute paths
+    found = latest_checkpoint(run_dir)
+    if found is None:
+        raise ValueError(f"no checkpoint under {run_dir}/checkpoints")
+    with open(os.path.join(run_dir, "config.json")) as f:
+        saved = json.load(f)
+    env_cfg = env_config_from_dict(saved["env"])  # nested, or flat (run folders before the split)
+    from hrp4_mjx.rl.env import FootstepEnv
+
+    env = FootstepEnv.sizes_only(env_cfg)
+    preprocess = running_statistics.normalize if saved["train"]["normalize_observations"] else (
+        lambda x, y: x)
+    networks = network_factory(env_cfg)(env["observation_size"], env["action_size"],
+                                        preprocess_observations_fn=preprocess)
+    params = brax_checkpoint.load(found[0])
+    return env_cfg, networks, params, found[1]
+
+
+def load_policy(run_dir: str, deterministic: bool = True):
+    """(policy_fn(obs, key) -> (action, extras), params) from a run's newest checkpoint."""
+    _, networks, params, _ = load_networks(run_dir)
+    make_policy = ppo_networks.make_inference_fn(networks)
+    return make_policy(params, deterministic=deterministic), params
