@@ -14,56 +14,12 @@ import argparse
 import json
 import math
 import os
-import re
 import sys
 
 # hrp4_mjx.compat is cheap (no jax, no mujoco); importing it before mujoco.mjx drops MJX's
 # "Failed to import warp" notice (warp is optional and absent)
 from hrp4_mjx import compat  # noqa: F401
-
-
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Every optional flag's default in --help ("(default: off)" for a switch); a flag
-    whose default is None spells its default out in its help text."""
-
-    def _get_help_string(self, action):
-        text = action.help or ""
-        if ("%(default)" in text or "(default:" in text or action.required or not action.option_strings
-                or action.default is None or action.default is argparse.SUPPRESS):
-            return text
-        if action.nargs == 0 and action.default is False:
-            return text + " (default: off)"
-        return text + " (default: %(default)s)"
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, no usage block
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-_NEGATIVE = re.compile(r"^-\.?\d")
-
-
-def join_negative_values(argv):
-    """["--forces", "-100:100:50"] -> ["--forces=-100:100:50"]: argparse reads a value that
-    starts with '-' and is not a plain number (a grid, a vector) as a flag of its own."""
-    out, i = [], 0
-    while i < len(argv):
-        tok = argv[i]
-        if tok == "--":
-            return out + list(argv[i:])
-        if (tok.startswith("--") and "=" not in tok and i + 1 < len(argv)
-                and _NEGATIVE.match(argv[i + 1])):
-            out.append(f"{tok}={argv[i + 1]}")
-            i += 2
-        else:
-            out.append(tok)
-            i += 1
-    return out
-
-
-class UsageError(ValueError):
-    """A bad flag value: one line on stderr, exit code 2."""
+from hrp4_mjx.harness.cli import HelpFormatter, Parser, UsageError, check_out, join_negative_values
 
 
 def _int_at_least(low: int):
@@ -77,20 +33,6 @@ def _int_at_least(low: int):
         return value
     parse.__name__ = f"int >= {low}"
     return parse
-
-
-def check_out(path: str, is_file: bool = False) -> None:
-    """--out is a folder (or a file with is_file), or can be created as one: no regular
-    file (with is_file: no folder) in its place, none on its way."""
-    if is_file and os.path.isdir(path):
-        raise UsageError(f"--out {path!r} is an existing folder; give a file path")
-    if not is_file and os.path.exists(path) and not os.path.isdir(path):
-        raise UsageError(f"--out {path!r} is an existing file, not a folder")
-    parent = os.path.dirname(os.path.abspath(path))
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise UsageError(f"--out {path!r}: {parent!r} is a file, not a folder")
 
 
 def _plan_arg(text: str):
@@ -413,12 +355,12 @@ def build_parser() -> argparse.ArgumentParser:
     from hrp4_mjx.rl.env_config import APPROACHES
 
     scenario_help = " | ".join(SCENARIOS)
-    parser = _Parser(prog="python -m eval", description=__doc__, formatter_class=_HelpFormatter)
+    parser = Parser(prog="python -m eval", description=__doc__, formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
-                                parser_class=_Parser)
+                                parser_class=Parser)
 
     def command(name, helptext, fn):
-        p = sub.add_parser(name, help=helptext, description=helptext, formatter_class=_HelpFormatter)
+        p = sub.add_parser(name, help=helptext, description=helptext, formatter_class=HelpFormatter)
         p.set_defaults(fn=fn)
         return p
 

@@ -15,16 +15,13 @@ import dataclasses
 import difflib
 import json
 import os
-import re
 import sys
+
+from hrp4_mjx.harness.cli import HelpFormatter, Parser, UsageError, check_out, join_negative_values
 
 # TrainConfig fields that have a flag of their own (--set refuses them, naming the flag)
 FLAG_KEYS = {"preset": "--preset", "num_envs": "--num-envs", "num_timesteps": "--timesteps",
              "seed": "--seed", "env_overrides": "--set KEY=VALUE with EnvConfig keys"}
-
-
-class UsageError(ValueError):
-    """A bad flag value: one line on stderr, exit code 2."""
 
 
 def _parse_value(text: str):
@@ -34,50 +31,10 @@ def _parse_value(text: str):
         return text  # a bare string (e.g. a plan name)
 
 
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Every optional flag's default in --help ("(default: off)" for a switch); a flag
-    whose default is None spells its default out in its help text."""
-
-    def _get_help_string(self, action):
-        text = action.help or ""
-        if ("%(default)" in text or "(default:" in text or action.required or not action.option_strings
-                or action.default is None or action.default is argparse.SUPPRESS):
-            return text
-        if action.nargs == 0 and action.default is False:
-            return text + " (default: off)"
-        return text + " (default: %(default)s)"
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, no usage block
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-_NEGATIVE = re.compile(r"^-\.?\d")
-
-
-def join_negative_values(argv):
-    """["--flag", "-1:2:1"] -> ["--flag=-1:2:1"]: argparse reads a value that starts with
-    '-' and is not a plain number as a flag of its own."""
-    out, i = [], 0
-    while i < len(argv):
-        tok = argv[i]
-        if tok == "--":
-            return out + list(argv[i:])
-        if (tok.startswith("--") and "=" not in tok and i + 1 < len(argv)
-                and _NEGATIVE.match(argv[i + 1])):
-            out.append(f"{tok}={argv[i + 1]}")
-            i += 2
-        else:
-            out.append(tok)
-            i += 1
-    return out
-
-
 def build_parser() -> argparse.ArgumentParser:
     from hrp4_mjx.rl.env_config import APPROACHES  # plain dataclasses: no jax
 
-    parser = _Parser(prog="python -m train", description=__doc__, formatter_class=_HelpFormatter)
+    parser = Parser(prog="python -m train", description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--preset", default="approach3", choices=tuple(APPROACHES),
                         help="the report's approach (action layout, observation, reward)")
     parser.add_argument("--out", help="run folder (required, except with --list-keys)")
@@ -133,17 +90,6 @@ def list_keys(preset: str) -> str:
     lines.append("set with flags, not --set: " + ", ".join(f"{k} ({v})" for k, v in FLAG_KEYS.items()
                                                           if k != "env_overrides"))
     return "\n".join(lines)
-
-
-def check_out(path: str) -> None:
-    """--out must be a folder or creatable as one (no regular file on its way)."""
-    if os.path.exists(path) and not os.path.isdir(path):
-        raise UsageError(f"--out {path!r} is an existing file, not a folder")
-    parent = os.path.dirname(os.path.abspath(path))
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise UsageError(f"--out {path!r}: {parent!r} is a file, not a folder")
 
 
 def split_sets(items, train_fields, env_fields):
