@@ -464,6 +464,29 @@ class Transition:
     trace: dict
 
 
+def observe_step(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks: Ticks, track) -> jax.Array:
+    """The observation after an agent step (eq. 5 in the support foot's frame), pushed onto
+    the frame stack."""
+    cs = walker.controller
+    meas = observation.measurement_from_ticks(ticks.info, track.ang_mom)
+    frame = observation.observe(spec.layout, cs.plan, state.nominal_plan, cs.tick, meas,
+                                spec.pool_vrefs[state.plan_index],
+                                track.ang_mom_des if spec.l_des is not None else None)
+    return observation.push_frame(spec.layout, state.obs_history, frame)
+
+
+def evaluation_trace(ticks: Ticks, act: Action, metrics: dict, outcome: Outcome, track, push_force) -> dict:
+    """What the evaluation records of an agent step (per tick where the field has ticks)."""
+    info = ticks.info
+    return {"com_pos": info.com_pos, "zmp": info.zmp_measured, "residual": ticks.residual_r,
+            "residual_flag": ticks.residual_flag, "push_active": ticks.push_active,
+            "push_point": ticks.push_point, "push_force": push_force, "xi": act.xi,
+            "acted": metrics["intervened"], "step_index": outcome.timing.index, "qpos": ticks.qpos,
+            "mpc_converged": info.mpc_converged, "mpc_primal_residual": info.mpc_primal_residual,
+            # approach 4: e_L = |L - L_des| (x, y) about the support sole (0 otherwise)
+            "ang_mom_error": jnp.linalg.norm(track.ang_mom[:2] - track.ang_mom_des[:2])}
+
+
 def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturbance | None = None):
     """One agent step WITHOUT the reset: (the episode's own EnvState after it, Transition)."""
     cfg = spec.cfg
@@ -487,23 +510,11 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
     cur = curriculum.update_curriculum(cfg, state.curriculum, outcome.completed, outcome.terminated)
     metrics = step_metrics(terms, outcome, cur.level, push_onset, ticks, act, disp_info, track)
 
-    cs = walker.controller
-    meas = observation.measurement_from_ticks(ticks.info, track.ang_mom)
-    frame = observation.observe(spec.layout, cs.plan, state.nominal_plan, cs.tick, meas,
-                                spec.pool_vrefs[state.plan_index],
-                                track.ang_mom_des if spec.l_des is not None else None)
-    stack = observation.push_frame(spec.layout, state.obs_history, frame)
+    stack = observe_step(spec, state, walker, ticks, track)
     new_state = state.replace(walker=walker, disturbance=dist, residual=res,
                               residual_flag=ticks.residual_flag[-1], obs_history=stack, rng=key,
                               curriculum=cur, agent_steps=agent_steps, last_step_index=outcome.timing.index)
-    info = ticks.info
-    trace = {"com_pos": info.com_pos, "zmp": info.zmp_measured, "residual": ticks.residual_r,
-             "residual_flag": ticks.residual_flag, "push_active": ticks.push_active,
-             "push_point": ticks.push_point, "push_force": push_force, "xi": act.xi,
-             "acted": metrics["intervened"], "step_index": outcome.timing.index, "qpos": ticks.qpos,
-             "mpc_converged": info.mpc_converged, "mpc_primal_residual": info.mpc_primal_residual,
-             # approach 4: e_L = |L - L_des| (x, y) about the support sole (0 otherwise)
-             "ang_mom_error": jnp.linalg.norm(track.ang_mom[:2] - track.ang_mom_des[:2])}
+    trace = evaluation_trace(ticks, act, metrics, outcome, track, push_force)
     return new_state, Transition(obs=stack, reward=reward, done=outcome.done, truncated=outcome.truncated,
                                  terminated=outcome.terminated, metrics=metrics, reset_key=k_reset,
                                  trace=trace)
