@@ -16,9 +16,6 @@ import math
 import os
 import sys
 
-# hrp4_mjx.compat is cheap (no jax, no mujoco); importing it before mujoco.mjx drops MJX's
-# "Failed to import warp" notice (warp is optional and absent)
-from hrp4_mjx import compat  # noqa: F401
 from hrp4_mjx.harness.cli import HelpFormatter, Parser, UsageError, check_out, join_negative_values
 
 

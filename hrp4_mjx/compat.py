@@ -11,8 +11,8 @@
   Importing this module (cheap: no jax, no mujoco) installs an import hook that drops
   exactly those two lines while `mujoco.mjx.warp` is first imported; anything else that
   import prints (warp installed but broken, another message) still reaches stdout, and
-  nothing is raised or swallowed. Import it before the first `mujoco.mjx` import (the
-  command-line entry points and `hrp4_mjx.rl.training` do).
+  nothing is raised or swallowed. The package's `__init__` imports it, so every
+  `hrp4_mjx` import (library, command line, tests) is quiet.
 """
 
 from __future__ import annotations

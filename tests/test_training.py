@@ -282,3 +282,21 @@ def test_bad_time_budget_is_rejected():
         training.TrainConfig(max_train_s=True)
     with pytest.raises(ValueError, match="TrainConfig.training_metrics_steps = 0"):
         training.TrainConfig(training_metrics_steps=0)
+
+
+def test_resume_problems_are_refused_before_anything_is_written(tmp_path):
+    """train(resume=True) checks the run first (training.resume_point): no checkpoint, another
+    preset, or nothing left to train raise without creating or rewriting anything."""
+    missing = tmp_path / "missing"
+    with pytest.raises(ValueError, match="--resume: no checkpoint"):
+        training.train(_cfg("approach3", 400), str(missing), resume=True, progress=False)
+    assert not missing.exists()
+    run = tmp_path / "run"
+    os.makedirs(run / "checkpoints" / f"{100:012d}")
+    config = json.dumps({"train": {"preset": "approach3"}})
+    (run / "config.json").write_text(config)
+    with pytest.raises(ValueError, match="trained with --preset approach3, not --preset hybrid"):
+        training.train(_cfg("hybrid", 400), str(run), resume=True, progress=False)
+    with pytest.raises(ValueError, match="step 100 >= --timesteps 100"):
+        training.train(_cfg("approach3", 100), str(run), resume=True, progress=False)
+    assert (run / "config.json").read_text() == config  # never rewritten

@@ -14,7 +14,6 @@ import ast
 import dataclasses
 import difflib
 import json
-import os
 import sys
 
 from hrp4_mjx.harness.cli import HelpFormatter, Parser, UsageError, check_out, join_negative_values
@@ -55,16 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _quiet_mjx_import() -> None:
-    """Imported before mujoco.mjx, hrp4_mjx.compat drops MJX's "Failed to import warp"
-    notice (warp is optional and absent)."""
-    from hrp4_mjx import compat  # noqa: F401
-
-
 def list_keys(preset: str) -> str:
     """Every --set key: name, type and default (EnvConfig's under `preset`'s overrides),
     EnvConfig's grouped by sub-config."""
-    _quiet_mjx_import()
     from hrp4_mjx.rl import training
     from hrp4_mjx.rl.env_config import SECTIONS, EnvConfig, make_env_config
 
@@ -115,33 +107,17 @@ def split_sets(items, train_fields, env_fields):
 
 
 def check_resume(cfg, out: str, resume: bool) -> None:
-    """What training.train() would refuse after creating --out and rewriting its
-    config.json, checked first; and no silent restart over an existing run."""
+    """The resume problems training.train() refuses (training.resume_point), before any
+    device work; and no silent restart over an existing run."""
     from hrp4_mjx.rl import training
 
-    found = training.latest_checkpoint(out)
-    if not resume:
-        if found is not None:
-            raise UsageError(f"--out {out!r} already holds a run (checkpoint at step {found[1]}): pass "
-                             "--resume to continue it, or choose another --out")
+    if resume:
+        training.resume_point(cfg.resolved(), out)
         return
-    if found is None:
-        raise UsageError(f"--resume: no checkpoint under {os.path.join(out, 'checkpoints')!r} "
-                         "(nothing to resume: drop --resume to start a new run)")
-    step = found[1]
-    config_path = os.path.join(out, "config.json")
-    try:
-        with open(config_path) as f:
-            saved = json.load(f)["train"]["preset"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise UsageError(f"--resume: cannot read the run's preset from {config_path!r} "
-                         f"({type(e).__name__}: {e})") from None
-    if saved != cfg.preset:
-        raise UsageError(f"--resume: {out!r} was trained with --preset {saved}, not --preset {cfg.preset}")
-    total = cfg.resolved().num_timesteps
-    if step >= total:
-        raise UsageError(f"--resume: the newest checkpoint of {out!r} is at step {step} >= --timesteps "
-                         f"{total}: nothing left to train (pass a larger --timesteps)")
+    found = training.latest_checkpoint(out)
+    if found is not None:
+        raise UsageError(f"--out {out!r} already holds a run (checkpoint at step {found[1]}): pass "
+                         "--resume to continue it, or choose another --out")
 
 
 def main(argv=None) -> int:
@@ -158,7 +134,6 @@ def main(argv=None) -> int:
             if value is not None and value < 1:
                 raise UsageError(f"{flag} must be >= 1, got {value}")
 
-        _quiet_mjx_import()
         import jax
 
         if args.distributed:  # before anything touches a device

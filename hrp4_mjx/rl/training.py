@@ -284,6 +284,31 @@ def last_training_level(run_dir: str) -> int | None:
     return int(math.floor(levels[-1] + 0.5)) if levels else None
 
 
+def resume_point(cfg: TrainConfig, run_dir: str) -> tuple[str, int]:
+    """(newest checkpoint path, its step) of the run to continue with `cfg` (resolved);
+    ValueError, starting "--resume", when there is none, the run was trained with another
+    preset, or nothing is left to train. Reads only: nothing is written."""
+    found = latest_checkpoint(run_dir)
+    if found is None:
+        raise ValueError(f"--resume: no checkpoint under {os.path.join(run_dir, 'checkpoints')!r} "
+                         "(nothing to resume: drop --resume to start a new run)")
+    config_path = os.path.join(run_dir, "config.json")
+    try:
+        with open(config_path) as f:
+            saved = json.load(f)["train"]["preset"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"--resume: cannot read the run's preset from {config_path!r} "
+                         f"({type(e).__name__}: {e})") from None
+    if saved != cfg.preset:
+        raise ValueError(f"--resume: {run_dir!r} was trained with --preset {saved}, "
+                         f"not --preset {cfg.preset}")
+    if found[1] >= cfg.num_timesteps:
+        raise ValueError(f"--resume: the newest checkpoint of {run_dir!r} is at step {found[1]} >= "
+                         f"--timesteps {cfg.num_timesteps}: nothing left to train "
+                         "(pass a larger --timesteps)")
+    return found
+
+
 def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     """Trains; returns (make_policy, params, summary dict)."""
     install_brax_shims()  # brax's PPO calls jax.device_put_replicated (gone from jax 0.10)
@@ -293,27 +318,14 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     cfg.check_batch(jax.local_device_count())
     env_cfg = cfg.env_config()
     run_dir = os.path.abspath(run_dir)  # orbax saves and restores only absolute paths
+    # every resume problem is found before the run folder is created or its config rewritten
+    restore, offset = resume_point(cfg, run_dir) if resume else (None, 0)
     os.makedirs(run_dir, exist_ok=True)
-    config_path = os.path.join(run_dir, "config.json")
     resolved = {"train": dataclasses.asdict(cfg), "env": dataclasses.asdict(env_cfg)}
-    restore, offset = None, 0
-    if resume:
-        found = latest_checkpoint(run_dir)
-        if found is None:
-            raise ValueError(f"--resume: no checkpoint under {run_dir}/checkpoints")
-        restore, offset = found
-        with open(config_path) as f:
-            saved = json.load(f)
-        if saved["train"]["preset"] != cfg.preset:
-            raise ValueError(f"--resume: the run was trained with preset {saved['train']['preset']!r}, "
-                             f"not {cfg.preset!r}")
-    with open(config_path, "w") as f:
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
         json.dump(resolved, f, indent=2, default=str)
 
     remaining = cfg.num_timesteps - offset
-    if remaining <= 0:
-        raise ValueError(f"--resume: the checkpoint is at step {offset} >= "
-                         f"num_timesteps = {cfg.num_timesteps}")
     env = eval_env = FootstepEnv(env_cfg)
     resumed_level = None
     if resume and env_cfg.levels.curriculum:
