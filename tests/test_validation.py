@@ -58,3 +58,13 @@ def test_defaults_are_valid():
     ControllerConfig()
     SearchConfig()
     EnvConfig()
+
+
+def test_bool_rules_cover_exactly_the_bool_fields():
+    from hrp4_mjx.rl.training import TrainConfig
+
+    assert v.bool_rules(ControllerConfig) == {"first_swing_left": v.boolean}
+    assert set(v.bool_rules(TrainConfig)) == {"normalize_observations", "log_training_metrics",
+                                              "zero_action_layer", "run_evals"}
+    with pytest.raises(ValueError, match="TrainConfig.run_evals = 0: must be True or False"):
+        TrainConfig(run_evals=0)

@@ -10,7 +10,7 @@ import dataclasses
 import math
 
 from hrp4_mjx.control.validation import (
-    boolean,
+    bool_rules,
     int_at_least,
     non_negative,
     one_of,
@@ -134,5 +134,5 @@ _CONTROLLER_RULES = {
     "mpc_admm_alpha": open_interval(0.0, 2.0),
     "id_linalg": one_of(("auto", "jnp", "library")),
     "step_height": non_negative,
-    "first_swing_left": boolean,
+    **bool_rules(ControllerConfig),
 }

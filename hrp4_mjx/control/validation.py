@@ -11,6 +11,7 @@ stay in the config's own __post_init__, through `fail`. Importable without jax.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Callable
 
@@ -72,6 +73,11 @@ def optional(inner: Rule, none_means: str) -> Rule:
     return rule
 
 
+def bool_rules(cls) -> dict[str, Rule]:
+    """`boolean` for every bool-annotated field of a config dataclass."""
+    return {f.name: boolean for f in dataclasses.fields(cls) if f.type in ("bool", bool)}
+
+
 def fail(obj, name: str, why: str):
     """Raises the ValueError of a failed check on obj.<name>."""
     raise ValueError(f"{type(obj).__name__}.{name} = {getattr(obj, name)!r}: {why}")
@@ -85,5 +91,5 @@ def validate(obj, rules: dict[str, Rule]) -> None:
             fail(obj, name, why)
 
 
-__all__ = ["Rule", "boolean", "int_at_least", "positive", "non_negative", "unit_interval", "half_open_unit",
-           "open_interval", "one_of", "optional", "fail", "validate"]
+__all__ = ["Rule", "boolean", "bool_rules", "int_at_least", "positive", "non_negative", "unit_interval",
+           "half_open_unit", "open_interval", "one_of", "optional", "fail", "validate"]

@@ -34,6 +34,7 @@ import dataclasses
 import math
 
 from hrp4_mjx.control.validation import (
+    bool_rules,
     boolean,
     fail,
     int_at_least,
@@ -46,11 +47,6 @@ from hrp4_mjx.control.validation import (
 
 TRAINING_PLANS = ("spot", "forward", "backward", "left_right", "right_left")
 VALIDATION_PLANS = ("validation", "diagonal", "sine")  # never drawn in training
-
-
-def _bool_rules(cls) -> dict:
-    """`boolean` for every bool-annotated field of a config class."""
-    return {f.name: boolean for f in dataclasses.fields(cls) if f.type in ("bool", bool)}
 
 
 def _ordered(obj, lo: str, hi: str) -> None:
@@ -82,7 +78,7 @@ class ActionConfig:
 
 
 _ACTION_RULES = {
-    **_bool_rules(ActionConfig),
+    **bool_rules(ActionConfig),
     "ticks_per_step": int_at_least(1),
     **{name: unit_interval for name in ("xi", "xi_min", "xi_max")},
     **{name: optional(positive, "from the robot's sole") for name in ("collision_box_x", "collision_box_y")},
@@ -101,7 +97,7 @@ class ObservationConfig:
         validate(self, _OBSERVATION_RULES)
 
 
-_OBSERVATION_RULES = {**_bool_rules(ObservationConfig), "frame_stack": int_at_least(1)}
+_OBSERVATION_RULES = {**bool_rules(ObservationConfig), "frame_stack": int_at_least(1)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,7 +148,7 @@ class RewardConfig:
 
 
 _REWARD_RULES = {
-    **_bool_rules(RewardConfig),
+    **bool_rules(RewardConfig),
     "checkpoint_every": int_at_least(1),
     "w_footstep_close": optional(non_negative, "= w_footstep"),
     **{name: positive
@@ -183,7 +179,7 @@ class DisturbanceConfig:
 
 
 _DISTURBANCE_RULES = {
-    **_bool_rules(DisturbanceConfig),
+    **bool_rules(DisturbanceConfig),
     "push_ticks": int_at_least(1),
     "push_probability": unit_interval,
     **{name: non_negative for name in ("push_force_min", "push_force_max", "push_offset_min",
@@ -221,7 +217,7 @@ class CurriculumConfig:
 
 
 _CURRICULUM_RULES = {
-    **_bool_rules(CurriculumConfig),
+    **bool_rules(CurriculumConfig),
     **{name: int_at_least(1) for name in ("level_up_experience", "max_level")},
 }
 
@@ -269,7 +265,7 @@ class ResidualConfig:
 
 
 _RESIDUAL_RULES = {
-    **_bool_rules(ResidualConfig),
+    **bool_rules(ResidualConfig),
     "residual_window": int_at_least(1),
     **{name: positive for name in ("residual_gain", "residual_threshold")},
 }

@@ -40,7 +40,7 @@ from brax.training.agents.ppo import train as ppo  # noqa: E402
 
 from hrp4_mjx.compat import install_brax_shims
 from hrp4_mjx.control.validation import (
-    boolean,
+    bool_rules,
     half_open_unit,
     int_at_least,
     non_negative,
@@ -144,8 +144,7 @@ _TRAIN_RULES = {
     "entropy_cost": non_negative,
     "training_metrics_steps": optional(int_at_least(1), "every PPO step"),
     "max_train_s": optional(positive, "no budget"),
-    **{name: boolean for name in ("normalize_observations", "log_training_metrics", "zero_action_layer",
-                                  "run_evals")},
+    **bool_rules(TrainConfig),
     **{name: int_at_least(1) for name in ("num_updates_per_batch", "unroll_length", "num_evals")},
 }
 
