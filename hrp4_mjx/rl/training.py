@@ -251,6 +251,13 @@ class _Logger:
         if self.max_train_s is not None and now - self.t0 >= self.max_train_s and step > self.offset:
             raise TimeBudgetReached(step)
 
+    def close(self):
+        # the writer keeps a thread and a multiprocessing queue alive until closed: a
+        # script that trains several runs would otherwise collect them
+        if self.tb is not None:
+            self.tb.close()
+            self.tb = None
+
     def _print_progress(self, now, step, rate, row):
         done = min(step / max(self.total, 1), 1.0)
         progressed = done - self.offset / max(self.total, 1)
@@ -354,6 +361,8 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
                                           save_params)
     except TimeBudgetReached:
         make_policy, params = newest["make_policy"], newest["params"]
+    finally:
+        logger.close()
     # what was trained is the newest checkpoint's step: brax rounds the run up to whole
     # training epochs (>= remaining), and a budget hit at the last evaluation has trained
     # everything already (not cut short)
