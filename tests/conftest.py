@@ -37,8 +37,8 @@ def _free_compiled_code_after_module():
 
 # Longest first (measured on a cold cache, 2 cores): with `-n 2 --dist loadfile` a module
 # runs whole on one worker, and starting the long ones first keeps them off the end.
-SLOW_MODULES = ("test_training.py", "test_multidevice.py", "test_env.py", "test_oracle.py",
-                "test_walk.py", "test_gravity.py", "test_evaluate.py")
+SLOW_MODULES = ("test_training.py", "test_multidevice.py", "test_env.py", "test_training_budget.py",
+                "test_oracle.py", "test_walk.py", "test_gravity.py", "test_evaluate.py")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -251,48 +251,6 @@ def test_bad_config_fails_before_compiling():
         training.TrainConfig(env_overrides=(("xi", 2.0),))
 
 
-def test_time_budget_stops_cleanly_at_an_evaluation(tmp_path):
-    """max_train_s: the run stops at the first evaluation past the budget, with that
-    evaluation's checkpoint as its result and a summary that says so."""
-    run = str(tmp_path / "budget")
-    _, params, summary = training.train(_cfg("approach3", 400, max_train_s=1e-3), run, progress=False)
-    assert summary["stopped_by_time_budget"] is True
-    # num_evals=3 over 400 steps: the first evaluation after step 0 is at half the run
-    assert 0 < summary["trained_steps"] < 400 and summary["final_step"] == summary["trained_steps"]
-    ckpts = sorted(int(c) for c in os.listdir(os.path.join(run, "checkpoints")))
-    assert ckpts[-1] == summary["trained_steps"]
-    _, restored = training.load_policy(run)
-    np.testing.assert_array_equal(jax.tree.leaves(restored)[0], jax.tree.leaves(params)[0])
-
-
-def test_without_evaluations_the_run_checkpoints_and_stops_on_budget(tmp_path):
-    """run_evals=False: no brax evaluation runs (no eval/* column anywhere), yet every
-    interval still writes its checkpoint and the time budget still stops the run."""
-    run = str(tmp_path / "no_evals")
-    _, params, summary = training.train(_cfg("approach3", 400, max_train_s=1e-3, run_evals=False), run,
-                                        progress=False)
-    assert summary["stopped_by_time_budget"] is True
-    assert 0 < summary["trained_steps"] < 400
-    assert summary["final_eval"] == {}
-    ckpts = sorted(int(c) for c in os.listdir(os.path.join(run, "checkpoints")))
-    assert ckpts == [0, summary["trained_steps"]]
-    with open(os.path.join(run, "metrics.csv"), newline="") as f:
-        rows = list(csv.DictReader(f))
-    assert len(rows) == 1 and "training/sps" in rows[0]
-    assert not any(k.startswith("eval/") for k in rows[0])
-    _, restored = training.load_policy(run)
-    np.testing.assert_array_equal(jax.tree.leaves(restored)[0], jax.tree.leaves(params)[0])
-
-
-def test_bad_time_budget_is_rejected():
-    with pytest.raises(ValueError, match=r"TrainConfig.max_train_s = -5: must be None \(no budget\)"):
-        training.TrainConfig(max_train_s=-5)
-    with pytest.raises(ValueError, match="TrainConfig.max_train_s = True"):
-        training.TrainConfig(max_train_s=True)
-    with pytest.raises(ValueError, match="TrainConfig.training_metrics_steps = 0"):
-        training.TrainConfig(training_metrics_steps=0)
-
-
 def test_resume_problems_are_refused_before_anything_is_written(tmp_path):
     """train(resume=True) checks the run first (training.resume_point): no checkpoint, another
     preset, or nothing left to train raise without creating or rewriting anything."""
