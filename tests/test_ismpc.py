@@ -509,3 +509,38 @@ def test_soft_box_matches_exact_soft_qp_on_infeasible_ticks(weight):
           f"{worst_zmp:.2e} m, max |y| {out['y_max'].max():.1f}")
     assert worst_u0 < 5e-4 and worst_zmp < 5e-5
     assert out["y_max"].max() <= weight * (out["primal"].max() + 1e-3)
+
+
+def test_vertical_closed_form_matches_admm_and_exact(solver, walk):
+    """The vertical axis' closed form (the default) against the exact QP (quadprog, box
+    included) and against the same axis run through the ADMM, on closed-loop states
+    (CoM 1-2 mm off h, vertical velocity noise)."""
+    assert solver.vertical is not None
+    admm = ismpc.make_ismpc(dataclasses.replace(CFG, mpc_vertical="admm"))
+    assert admm.vertical is None
+    run = jax.jit(jax.vmap(lambda s, x0, c, w: ismpc.solve_ismpc(s, x0, c, w)[0], in_axes=(None, 0, 0, 0)))
+    ticks = SAMPLES[::3]
+    x0 = jnp.asarray(walk["x0"][ticks], jnp.float32)
+    centre = jnp.asarray(walk["centre"][ticks], jnp.float32)
+    warm = jax.tree_util.tree_map(lambda v: v[ticks], walk["warm"])
+    closed, iterated = run(solver, x0, centre, warm), run(admm, x0, centre, warm)
+    for i, t in enumerate(ticks):
+        u_ex, z_ex = oracle_axis(walk["x0"][t, 2], walk["centre"][t, 2], GZ[2])
+        np.testing.assert_allclose(closed.u[i, 2], u_ex, atol=1e-5)
+        np.testing.assert_allclose(closed.zmp_traj[i, 2], z_ex, atol=1e-6)
+    np.testing.assert_allclose(closed.u[:, 2], iterated.u[:, 2], atol=1e-5)
+    # the horizontal axes are the same ADMM problem either way; a (2, N) GEMM rounds
+    # differently from a (3, N) one (measured: up to 4e-6 m/s after 50 iterations)
+    np.testing.assert_allclose(closed.u[:, :2], iterated.u[:, :2], atol=2e-5)
+    assert float(jnp.max(closed.dual_residual)) < CFG.mpc_dual_tol
+
+
+def test_vertical_closed_form_reports_a_box_it_would_leave(solver, solve_jit):
+    """The closed form leaves the vertical box out: with the vertical ZMP 0.2 m off the
+    ground (outside its +-foot_size/2 box, so the exact QP's box is active) its answer is
+    not the exact one, and that must show up as a primal residual, not pass silently."""
+    x0 = jnp.asarray([[0.0, 0.0, 0.0], [0.1, 0.0, 0.1], [CFG.h + 0.2, 0.0, 0.2]], jnp.float32)
+    zc = jnp.asarray(np.stack([np.zeros(N), np.full(N, 0.1), np.zeros(N)]), jnp.float32)
+    out, _ = solve_jit(solver, x0, zc, ismpc.init_warm_start(solver))
+    assert float(out.primal_residual) > 10 * CFG.mpc_primal_tol
+    assert bool(ismpc.not_converged(solver, out))

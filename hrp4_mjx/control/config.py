@@ -70,6 +70,11 @@ class ControllerConfig:
     # ADMM iterate converges to it with bounded multipliers (qp.make_admm_qp). On feasible
     # ticks it moves the ZMP plan by |multiplier| / M (docs/ismpc_infeasible.md).
     mpc_box_soft_weight: float | None = None
+    # The vertical axis only rests (its ZMP stays on the ground, far inside its box), so
+    # its QP is the equality-constrained one: "closed_form" solves that exactly (one
+    # horizon-square mat-vec, ismpc.py) and reports any box violation as its primal
+    # residual; "admm" runs it through the ADMM iterations with the horizontal axes.
+    mpc_vertical: str = "closed_form"
     # "not converged" (the report's IS-MPC solver failure) when a residual exceeds these
     mpc_primal_tol: float = 1e-3  # m: ZMP outside its box
     mpc_dual_tol: float = 1e-2  # m/s: cost-gradient residual
@@ -133,6 +138,7 @@ _CONTROLLER_RULES = {
     "mpc_box_soft_weight": optional(positive, "a hard box"),
     "mpc_admm_alpha": open_interval(0.0, 2.0),
     "id_linalg": one_of(("auto", "jnp", "library")),
+    "mpc_vertical": one_of(("closed_form", "admm")),
     "step_height": non_negative,
     **bool_rules(ControllerConfig),
 }

@@ -23,7 +23,16 @@ and zmp together), e'(I - A^N) has equal and opposite c and zmp entries, so b on
 c - zmp, which keeps it exact far from the origin.
 
 P and A depend on neither state nor plan: the solver is built once and shared by every
-robot and tick; the three axes are solved as one (3, N) iterate (one GEMM per iteration).
+robot and tick; the axes under ADMM are solved as one iterate (one GEMM per iteration).
+
+The vertical axis only rests: its ZMP (the ground height, zc = 0) moves by rounding
+errors, never near its box. Its QP is then the equality-constrained one, solved exactly
+(cfg.mpc_vertical = "closed_form", the default) from the KKT system
+
+    u = -P^-1 q - g lam,   g = P^-1 a,   lam = -(b + g'q) / (a'g),
+
+one (N, N) mat-vec per robot instead of the ADMM's iterations on a third row; a box the
+ZMP would leave shows up as the primal residual (not_converged), never silently.
 """
 
 from __future__ import annotations
@@ -35,6 +44,17 @@ from flax import struct
 
 from hrp4_mjx.control import qp as qp_lib
 from hrp4_mjx.control.config import ControllerConfig
+
+
+@struct.dataclass
+class VerticalSolve:
+    """Constant data of the vertical axis' equality-constrained QP (float32)."""
+
+    p_inv: jax.Array  # (N, N) P^-1
+    gain_b: jax.Array  # (N,) g / (a'g), g = P^-1 a: u = -P^-1 q + gain_b (b + g'q)
+    g: jax.Array  # (N,) P^-1 a
+    stab_row: jax.Array  # (N,) a
+    stab_mult: jax.Array  # () 1 / (a'g): lam = -(b + g'q) / (a'g)
 
 
 @struct.dataclass
@@ -50,6 +70,8 @@ class IsmpcSolver:
     zmp_weight: float = struct.field(pytree_node=False)
     half_foot: float = struct.field(pytree_node=False)  # m
     horizon: int = struct.field(pytree_node=False)
+    # closed-form vertical axis (None: the vertical axis runs through the ADMM)
+    vertical: VerticalSolve | None
     iters: int = struct.field(pytree_node=False)
     primal_tol: float = struct.field(pytree_node=False)  # m
     dual_tol: float = struct.field(pytree_node=False)  # m/s
@@ -138,11 +160,19 @@ def make_ismpc(cfg: ControllerConfig) -> IsmpcSolver:
     if not np.isclose(coef[0], -coef[2], rtol=1e-9, atol=1e-9):
         raise AssertionError("e'(I - A^N) must be translation invariant in (c, zmp)")
     a = np.vstack([mats["box"], mats["stab_row"][None, :]])
+    vertical = None
+    if cfg.mpc_vertical == "closed_form":
+        p_inv = np.linalg.inv(mats["P"])
+        g = p_inv @ mats["stab_row"]
+        ag = float(mats["stab_row"] @ g)
+        f32 = lambda v: jnp.asarray(v, jnp.float32)
+        vertical = VerticalSolve(p_inv=f32(p_inv), gain_b=f32(g / ag), g=f32(g),
+                                 stab_row=f32(mats["stab_row"]), stab_mult=f32(1.0 / ag))
     qp = qp_lib.make_admm_qp(mats["P"], a, eq_rows=(n,), rho=cfg.mpc_admm_rho,
                              sigma=cfg.mpc_admm_sigma, alpha=cfg.mpc_admm_alpha,
                              soft_weight=cfg.mpc_box_soft_weight)
     return IsmpcSolver(
-        qp=qp, stab_coef=jnp.asarray(coef[:2], jnp.float32),
+        qp=qp, vertical=vertical, stab_coef=jnp.asarray(coef[:2], jnp.float32),
         rest_offset=jnp.asarray([0.0, 0.0, cfg.g / cfg.eta**2], jnp.float32),
         gz=jnp.asarray([0.0, 0.0, -cfg.g], jnp.float32), eta=float(cfg.eta), dt=float(cfg.dt_s),
         zmp_weight=float(cfg.mpc_zmp_weight), half_foot=0.5 * float(cfg.foot_size), horizon=n,
@@ -176,6 +206,29 @@ def qp_data(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array):
     return q, lo, hi
 
 
+def _solve_vertical(solver: IsmpcSolver, q: jax.Array, lo: jax.Array, hi: jax.Array):
+    """The vertical axis' QP without its box (exact: the box is inactive at rest).
+
+    q (N,), lo/hi (N + 1,) as qp_data gives them (row N: the stability rhs b). Returns
+    u (N,), the constraint values z = A u (N + 1,), and OSQP-style residuals: primal =
+    how far A u leaves [lo, hi] (the box it ignored; the equality holds to rounding),
+    dual = ||P u + q + a lam||_inf (rounding: u solves the KKT system).
+    """
+    v = solver.vertical
+    b = lo[-1]
+    slack = b + jnp.dot(v.g, q, precision=qp_lib.HIGHEST)
+    u = -jnp.matmul(v.p_inv, q, precision=qp_lib.HIGHEST) + v.gain_b * slack
+    lam = -v.stab_mult * slack
+    # A u: box rows dt L u (a cumulative sum), the stability row a'u
+    ax = jnp.concatenate([solver.dt * jnp.cumsum(u), jnp.dot(v.stab_row, u, precision=qp_lib.HIGHEST)[None]])
+    primal = jnp.max(jnp.maximum(jnp.maximum(ax - hi, lo - ax), 0.0))
+    # P u = 2 (u + w dt^2 L'L u): cumulative sums, no (N, N) product
+    lu = jnp.cumsum(u)
+    ltlu = jnp.flip(jnp.cumsum(jnp.flip(lu)))
+    grad = 2.0 * (u + solver.zmp_weight * solver.dt**2 * ltlu) + q + lam * v.stab_row
+    return u, ax, primal, jnp.max(jnp.abs(grad))
+
+
 def solve_ismpc(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array,
                 warm: IsmpcWarmStart) -> tuple[IsmpcOutput, IsmpcWarmStart]:
     """One IS-MPC solve for one robot.
@@ -189,13 +242,21 @@ def solve_ismpc(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array,
     """
     x0 = jnp.asarray(x0, jnp.float32)
     q, lo, hi = qp_data(solver, x0, zmp_centre)
-    u_w = _shift(warm.u)
+    admm = 3 if solver.vertical is None else 2  # axes solved by the ADMM (x, y[, z])
+    u_w = _shift(warm.u[:admm])
     # Warm start as OSQP does: the shifted primal, z = A x, the shifted duals (the
     # stability multiplier is not used by the iteration: that row is eliminated).
     z_w = jnp.matmul(u_w, solver.qp.a.T, precision=qp_lib.HIGHEST)
-    y_w = jnp.concatenate([_shift(warm.y[:, :-1]), warm.y[:, -1:]], axis=1)
-    state, info = qp_lib.solve(solver.qp, q, lo, hi, qp_lib.AdmmState(x=u_w, z=z_w, y=y_w),
-                               solver.iters)
+    y_w = jnp.concatenate([_shift(warm.y[:admm, :-1]), warm.y[:admm, -1:]], axis=1)
+    state, info = qp_lib.solve(solver.qp, q[:admm], lo[:admm], hi[:admm],
+                               qp_lib.AdmmState(x=u_w, z=z_w, y=y_w), solver.iters)
+    primal, dual = jnp.max(info.primal_residual), jnp.max(info.dual_residual)
+    if solver.vertical is not None:
+        u_v, z_v, primal_v, dual_v = _solve_vertical(solver, q[2], lo[2], hi[2])
+        state = qp_lib.AdmmState(x=jnp.concatenate([state.x, u_v[None]]),
+                                 z=jnp.concatenate([state.z, z_v[None]]),
+                                 y=jnp.concatenate([state.y, jnp.zeros_like(z_v)[None]]))
+        primal, dual = jnp.maximum(primal, primal_v), jnp.maximum(dual, dual_v)
     u = state.x
     c0, cd0, z0 = x0[:, 0], x0[:, 1], x0[:, 2]
     dt, eta2 = solver.dt, solver.eta**2
@@ -205,5 +266,5 @@ def solve_ismpc(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array,
     out = IsmpcOutput(
         com_pos=c1, com_vel=cd1, com_acc=eta2 * (c1 - z1) + solver.gz, zmp_pos=z1,
         zmp_vel=u[:, 0], u=u, zmp_traj=z0[:, None] + dt * jnp.cumsum(u, axis=1),
-        primal_residual=jnp.max(info.primal_residual), dual_residual=jnp.max(info.dual_residual))
+        primal_residual=primal, dual_residual=dual)
     return out, IsmpcWarmStart(u=u, z=state.z, y=state.y)
