@@ -118,7 +118,7 @@ def cmd_bench(args) -> int:
             json.dump(result, f, indent=2)
 
     result = bench.run_bench(args.num_envs, args.ticks, log=lambda s: print(s, file=sys.stderr, flush=True),
-                             on_row=write, robot=args.robot)
+                             on_row=write, robot=args.robot, mpc_vertical=args.mpc_vertical)
     write(result)
     print(json.dumps(result, indent=2))
     return 0
@@ -398,6 +398,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=_int_list, default="1,1024,4096,8192", help="batch sizes, a,b,c")
     p.add_argument("--ticks", type=_int_at_least(1), default=200, help="control ticks timed per batch size")
     p.add_argument("--robot", default="hrp4", help="hrp4 | talos")
+    p.add_argument("--mpc-vertical", choices=("closed_form", "admm"), default="closed_form",
+                   help="the IS-MPC's vertical axis: closed form (default) or through the ADMM "
+                        "(the solver before it, for a baseline in the same run)")
     p.add_argument("--out", required=True, help="folder: bench.json")
 
     p = command("bench-env", "RL environment agent steps/s vs batch size", cmd_bench_env)

@@ -40,12 +40,14 @@ def _batched(tree, batch: int):
 
 
 def run_bench(batch_sizes, ticks: int, log=print, on_row=None, robot: str = "hrp4",
-              timing: str = "report") -> dict:
+              timing: str = "report", mpc_vertical: str = "closed_form") -> dict:
     """Control ticks/s vs batch, with the stage split and raw mjx.step at the same batch.
     timing: the step timing (config.STEP_TIMINGS); the default is the environment's, the
-    report's 40 / 30 / 150, whose 150-tick preview sizes the IS-MPC's QP."""
+    report's 40 / 30 / 150, whose 150-tick preview sizes the IS-MPC's QP. mpc_vertical:
+    ControllerConfig.mpc_vertical ("admm" times the solver before the closed form)."""
     robot = load_robot(robot)
-    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, timing=timing))
+    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, timing=timing,
+                                                                    mpc_vertical=mpc_vertical))
     plan = ctl.build_plan(ctrl, "straight")
     m = robot.mjx_model
     results = []
@@ -104,13 +106,14 @@ def run_bench(batch_sizes, ticks: int, log=print, on_row=None, robot: str = "hrp
             f"{row['mjx_step_steps_per_s']:.0f} steps/s, split {row['time_per_tick_ms']}")
         results.append(row)
         if on_row:
-            on_row(_summary(results, timing))
-    return _summary(results, timing)
+            on_row(_summary(results, timing, mpc_vertical))
+    return _summary(results, timing, mpc_vertical)
 
 
-def _summary(results, timing: str) -> dict:
+def _summary(results, timing: str, mpc_vertical: str) -> dict:
     return {
         "step_timing": timing,
+        "mpc_vertical": mpc_vertical,
         "device": str(jax.devices()[0].device_kind),
         "platform": jax.default_backend(),
         "jax_version": jax.__version__,
