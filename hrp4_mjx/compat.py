@@ -2,6 +2,13 @@
 
 * brax 0.14.2 calls `jax.device_put_replicated`, which jax 0.10 removed from the public
   namespace; the implementation is still in `jax._src.api` (jax 0.10.2 and 0.11.2).
+* XLA:CPU keeps each compiled executable's machine code in memory mappings of its own
+  (~4,000 for one scenario's environment, measured) until the executable is freed, and
+  jax's caches keep every executable a process compiled. Linux caps a process at
+  vm.max_map_count mappings (65,530 by default): past it, mmap fails inside XLA and the
+  process dies with SIGSEGV. `free_compiled_code` drops them; a process that compiles
+  many different programs (a report over many scenarios, the test suite) calls it
+  between them.
 * mujoco-mjx 3.17.0's `mujoco/mjx/warp/__init__.py` prints two lines on stdout when the
   optional NVIDIA `warp` package is absent (it is, here: MJX runs on JAX):
 
@@ -31,6 +38,17 @@ WARP_MISSING_LINES = frozenset({
     "Failed to import warp: No module named 'warp'",
     "Failed to import mujoco_warp: No module named 'warp'",
 })
+
+
+def free_compiled_code() -> None:
+    """Drops every executable jax holds (its jit and lowering caches), and with them their
+    memory mappings; what runs next compiles again (or loads from a persistent cache)."""
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
 
 
 def install_brax_shims() -> None:

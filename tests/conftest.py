@@ -3,7 +3,6 @@ tens of seconds on a CPU; the cache makes re-runs cheap and lets one module reus
 another compiled), compiled code freed after every module, and the slowest modules first.
 """
 
-import gc
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -11,22 +10,13 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+# compiled code freed after every module: a session that keeps all it compiles passes
+# Linux's cap on memory mappings near its end and dies with SIGSEGV (compat.py)
+from hrp4_mjx.compat import free_compiled_code  # noqa: E402
+
 _cache = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
 jax.config.update("jax_compilation_cache_dir", _cache)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
-def free_compiled_code():
-    """Drops every compiled executable jax holds (its jit and lowering caches).
-
-    XLA:CPU keeps each executable's machine code in memory mappings of its own until the
-    executable is freed, a few thousand for an MJX controller or a PPO loop, and Linux caps
-    a process at vm.max_map_count (65,530 by default). A session that keeps everything it
-    compiled passes the cap near its end; mmap then fails inside XLA and the process dies
-    with SIGSEGV (seen in jax's persistent-cache write, at ~63,000 mappings). What a later
-    module compiles again comes from the persistent cache."""
-    jax.clear_caches()
-    gc.collect()
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -489,3 +489,56 @@ def test_mjcf_is_package_data(tmp_path, monkeypatch):
     (pkg / "mjcf" / "scene.xml").write_text("<mujoco/>")
     monkeypatch.setattr(robots, "PACKAGE_DIR", str(pkg))
     assert robots._mjcf_dir() == str(pkg / "mjcf")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="counts Linux memory mappings")
+def test_free_compiled_code_releases_the_memory_mappings_of_compiled_code():
+    """XLA:CPU maps each executable's machine code until it is freed (compat.py): three
+    distinct programs add mappings, free_compiled_code returns them."""
+    import jax
+    import jax.numpy as jnp
+
+    from hrp4_mjx import compat
+
+    def mappings():
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+
+    compat.free_compiled_code()
+    before = mappings()
+    for k in range(3):
+        def chain(x, k=k):
+            for i in range(60):
+                x = jnp.sin(x) @ x + (i + k)
+            return x
+        jax.block_until_ready(jax.jit(chain)(jnp.ones((4, 4))))
+    grown = mappings()
+    compat.free_compiled_code()
+    after = mappings()
+    assert grown - before > 60, (before, grown)  # measured: ~130 per program
+    assert after - before < 0.25 * (grown - before), (before, grown, after)
+
+
+def test_report_frees_compiled_code_after_every_scenario_and_sweep(tmp_path, monkeypatch):
+    """run_report compiles one environment per scenario and agent: each is freed before the
+    next, so a long report stays under the mapping cap (no scenario is run: intercepted)."""
+    from types import SimpleNamespace
+
+    from hrp4_mjx import compat
+    from hrp4_mjx.harness import evaluate, report
+
+    calls = []
+    monkeypatch.setattr(compat, "free_compiled_code", lambda: calls.append("free"))
+    def fake_scenario(agent, scenario, *args, **kwargs):
+        calls.append(scenario)
+        return {"scenario": scenario}, None
+
+    monkeypatch.setattr(report, "scenario_outputs", fake_scenario)
+    monkeypatch.setattr(evaluate, "sweep_slope", lambda agent, *a, **k: calls.append("slope") or {})
+    monkeypatch.setattr(evaluate, "sweep_push", lambda agent, *a, **k: calls.append("push") or {})
+    monkeypatch.setattr(report, "save_sweeps", lambda *a, **k: None)
+    monkeypatch.setattr(report, "write_report", lambda *a, **k: "table")
+    agent = SimpleNamespace(name="nominal")
+    report.run_report([agent], ["sim1", "sim3"], 2, str(tmp_path), sweep_episodes=1, angles=(1.0,),
+                      forces=(5.0,))
+    assert calls == ["sim1", "free", "sim3", "free", "slope", "free", "push", "free"]

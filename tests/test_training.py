@@ -10,8 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import free_compiled_code
 
+from hrp4_mjx.compat import free_compiled_code
 from hrp4_mjx.rl import training
 from hrp4_mjx.rl.env_config import env_config_from_dict, make_env_config
 
@@ -28,7 +28,7 @@ def _cfg(preset, steps, **kw):
 @pytest.fixture(autouse=True)
 def _free_compiled_code_after_test():
     # every run compiles brax's whole PPO loop (~4,000 memory mappings of machine code):
-    # freed after each test, not only after the module (see conftest.free_compiled_code)
+    # freed after each test, not only after the module (see compat.free_compiled_code)
     yield
     free_compiled_code()
 

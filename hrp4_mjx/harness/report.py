@@ -137,6 +137,7 @@ def run_report(agents, scenarios, episodes: int, out: str, seed: int = 0, sweep_
                angles=(), forces=(), log=None) -> str:
     """Every scenario for every agent, and (sweep_episodes > 0) both sweeps, written under
     out with the table and the index page; returns the markdown table."""
+    from hrp4_mjx.compat import free_compiled_code
     from hrp4_mjx.harness import evaluate
 
     os.makedirs(out, exist_ok=True)
@@ -148,11 +149,17 @@ def run_report(agents, scenarios, episodes: int, out: str, seed: int = 0, sweep_
                                           log=log)
             rows.append(metrics)
             sections.append((tag, metrics))
+            # every scenario compiles its own environment (~4,000 memory mappings of
+            # machine code on a CPU): freed, so a long report stays under Linux's cap
+            free_compiled_code()
     sweeps = {}
     if sweep_episodes > 0:
         sweeps_to_run = (("slope", evaluate.sweep_slope, angles), ("push", evaluate.sweep_push, forces))
         for kind, sweep, grid in sweeps_to_run:
-            runs = [sweep(agent, grid, sweep_episodes, seed=seed, log=log) for agent in agents]
+            runs = []
+            for agent in agents:
+                runs.append(sweep(agent, grid, sweep_episodes, seed=seed, log=log))
+                free_compiled_code()
             title = f"maximum {kind}, {sweep_episodes} episodes per point"
             sweeps[kind] = save_sweeps(out, kind, runs, title)
     return write_report(out, rows, sections, sweeps)
