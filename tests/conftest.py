@@ -25,6 +25,17 @@ def _free_compiled_code_after_module():
     free_compiled_code()
 
 
+# modules whose every test trains (a PPO loop is ~4,000 mappings): freed after each test
+FREE_AFTER_EACH_TEST = ("test_training.py", "test_training_budget.py")
+
+
+@pytest.fixture(autouse=True)
+def _free_compiled_code_after_training_test(request):
+    yield
+    if os.path.basename(str(request.node.fspath)) in FREE_AFTER_EACH_TEST:
+        free_compiled_code()
+
+
 # Longest first (measured on a cold cache, 2 cores): with `-n 2 --dist loadfile` a module
 # runs whole on one worker, and starting the long ones first keeps them off the end.
 SLOW_MODULES = ("test_training.py", "test_multidevice.py", "test_env.py", "test_training_budget.py",

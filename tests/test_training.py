@@ -11,7 +11,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hrp4_mjx.compat import free_compiled_code
 from hrp4_mjx.rl import training
 from hrp4_mjx.rl.env_config import env_config_from_dict, make_env_config
 
@@ -23,14 +22,6 @@ def _cfg(preset, steps, **kw):
     return training.TrainConfig(preset=preset, num_timesteps=steps,
                                 env_overrides=(("disturbances", False), ("max_agent_steps", 60)),
                                 **{**TINY, **kw})
-
-
-@pytest.fixture(autouse=True)
-def _free_compiled_code_after_test():
-    # every run compiles brax's whole PPO loop (~4,000 memory mappings of machine code):
-    # freed after each test, not only after the module (see compat.free_compiled_code)
-    yield
-    free_compiled_code()
 
 
 @pytest.fixture(scope="module")

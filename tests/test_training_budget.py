@@ -11,14 +11,7 @@ import numpy as np
 import pytest
 from test_training import _cfg
 
-from hrp4_mjx.compat import free_compiled_code
 from hrp4_mjx.rl import training
-
-
-@pytest.fixture(autouse=True)
-def _free_compiled_code_after_test():
-    yield  # a PPO loop's machine code is ~4,000 memory mappings (compat.free_compiled_code)
-    free_compiled_code()
 
 
 def test_time_budget_stops_cleanly_at_an_evaluation(tmp_path):
