@@ -192,6 +192,11 @@ def _shift(v: jax.Array) -> jax.Array:
     return jnp.concatenate([v[:, 1:], v[:, -1:]], axis=1)
 
 
+def _reverse_cumsum(v: jax.Array) -> jax.Array:
+    """L'v along the last axis (L the lower-triangular ones matrix): sum_{j >= k} v_j."""
+    return jnp.flip(jnp.cumsum(jnp.flip(v, -1), -1), -1)
+
+
 def qp_data(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array):
     """Per-problem QP vectors q (3, N), l (3, N + 1), u (3, N + 1) (float32)."""
     x0 = jnp.asarray(x0, jnp.float32)
@@ -199,7 +204,7 @@ def qp_data(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array):
     c0, cd0, z0 = x0[:, 0], x0[:, 1], x0[:, 2]
     dev = z0[:, None] - zmp_centre  # (3, N) zmp_0 - zc_k
     # q = 2 w dt L'(zmp_0 - zc): reverse cumulative sum (exact, no N x N product)
-    q = 2.0 * solver.zmp_weight * solver.dt * jnp.flip(jnp.cumsum(jnp.flip(dev, 1), 1), 1)
+    q = 2.0 * solver.zmp_weight * solver.dt * _reverse_cumsum(dev)
     b = solver.stab_coef[0] * (c0 - solver.rest_offset - z0) + solver.stab_coef[1] * cd0
     lo = jnp.concatenate([-dev - solver.half_foot, b[:, None]], axis=1)
     hi = jnp.concatenate([-dev + solver.half_foot, b[:, None]], axis=1)
@@ -219,13 +224,12 @@ def _solve_vertical(solver: IsmpcSolver, q: jax.Array, lo: jax.Array, hi: jax.Ar
     slack = b + jnp.dot(v.g, q, precision=qp_lib.HIGHEST)
     u = -jnp.matmul(v.p_inv, q, precision=qp_lib.HIGHEST) + v.gain_b * slack
     lam = -v.stab_mult * slack
-    # A u: box rows dt L u (a cumulative sum), the stability row a'u
-    ax = jnp.concatenate([solver.dt * jnp.cumsum(u), jnp.dot(v.stab_row, u, precision=qp_lib.HIGHEST)[None]])
+    lu = jnp.cumsum(u)  # L u
+    # A u: box rows dt L u, the stability row a'u
+    ax = jnp.concatenate([solver.dt * lu, jnp.dot(v.stab_row, u, precision=qp_lib.HIGHEST)[None]])
     primal = jnp.max(jnp.maximum(jnp.maximum(ax - hi, lo - ax), 0.0))
     # P u = 2 (u + w dt^2 L'L u): cumulative sums, no (N, N) product
-    lu = jnp.cumsum(u)
-    ltlu = jnp.flip(jnp.cumsum(jnp.flip(lu)))
-    grad = 2.0 * (u + solver.zmp_weight * solver.dt**2 * ltlu) + q + lam * v.stab_row
+    grad = 2.0 * (u + solver.zmp_weight * solver.dt**2 * _reverse_cumsum(lu)) + q + lam * v.stab_row
     return u, ax, primal, jnp.max(jnp.abs(grad))
 
 
