@@ -8,7 +8,9 @@
 # Usage: scripts/gpu_train_chain.sh [budget_s] [deadline_s]
 # Env: PRESETS (default "approach3 hybrid"), IN (default .gpu_in/runs), NUM_ENVS (4096),
 #   PROFILE (a file of key=value lines passed to every training as --set; default
-#   scripts/train_profile_sim3.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256).
+#   scripts/train_profile_sim3.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256),
+#   EVAL_NOMINAL (1: the nominal controller is evaluated on the same scenarios beside the
+#   agents, on the same card; default 0).
 set -u
 BUDGET=${1:-450}
 DEADLINE=${2:-560}
@@ -18,6 +20,7 @@ NUM_ENVS=${NUM_ENVS:-4096}
 PROFILE=${PROFILE:-scripts/train_profile_sim3.txt}
 EVAL_SCENARIOS=${EVAL_SCENARIOS:-}
 EVAL_EPISODES=${EVAL_EPISODES:-256}
+EVAL_NOMINAL=${EVAL_NOMINAL:-0}
 OUT=${OUT:-/tmp/out}
 T0=$(date +%s)
 left() { echo $((DEADLINE - ($(date +%s) - T0))); }
@@ -54,6 +57,12 @@ if [ -n "$EVAL_SCENARIOS" ] && [ "$T" -gt 60 ]; then
         --episodes "$EVAL_EPISODES" --out "$W/evals/${s}_$name"
     done
   done
+  if [ "$EVAL_NOMINAL" = 1 ]; then
+    for s in $EVAL_SCENARIOS; do
+      launch "eval_${s}_nominal" python3 -m eval scenario --scenario "$s" \
+        --episodes "$EVAL_EPISODES" --out "$W/evals/${s}_nominal"
+    done
+  fi
   wait "${PIDS[@]}"
   tar -czf "$OUT/evals.tgz" -C "$W" evals
 fi
