@@ -11,12 +11,20 @@ created or anything compiles; jax and mujoco are imported only inside the comman
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
 import sys
 
-from hrp4_mjx.harness.cli import HelpFormatter, Parser, UsageError, check_out, join_negative_values
+from hrp4_mjx.harness.cli import (
+    HelpFormatter,
+    Parser,
+    UsageError,
+    check_out,
+    join_negative_values,
+    parse_value,
+)
 
 
 def _int_at_least(low: int):
@@ -232,6 +240,28 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def action_overrides(items) -> dict:
+    """--action KEY=VALUE items -> ActionConfig overrides (flat keys), checked: the key is
+    an ActionConfig field and the value passes its rules (e.g. action_bound > 0)."""
+    from hrp4_mjx.rl.env_config import ActionConfig
+
+    fields = {f.name for f in dataclasses.fields(ActionConfig)}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep:
+            raise UsageError(f"--action {item!r}: expected KEY=VALUE")
+        if key not in fields:
+            raise UsageError(f"--action {key!r}: not an ActionConfig field; choose from {sorted(fields)}")
+        out[key] = parse_value(value)
+    try:
+        dataclasses.replace(ActionConfig(), **out)
+    except (TypeError, ValueError) as err:
+        raise UsageError(f"--action: {err}") from None
+    return out
+
+
 def cmd_oracle(args) -> int:
     """Footstep-search oracle on a scenario's episodes or on a sweep's (hrp4_mjx/harness/oracle.py)."""
     from hrp4_mjx.harness.oracle_config import SearchConfig
@@ -240,6 +270,7 @@ def cmd_oracle(args) -> int:
     search = SearchConfig(candidates=args.candidates, rounds=args.rounds, strategy=args.strategy,
                           window=args.window, knot_every=args.knot_every, batch=args.batch,
                           seed=args.search_seed, max_s=args.max_s)
+    overrides = action_overrides(args.action)
     import numpy as np
 
     from hrp4_mjx.harness import evaluate, oracle, report
@@ -247,7 +278,8 @@ def cmd_oracle(args) -> int:
     if args.command != "oracle":
         _check_plan_name(args.plan)
     evaluate.nominal_agent(args.approach)
-    overrides = {} if args.max_agent_steps is None else {"max_agent_steps": args.max_agent_steps}
+    if args.max_agent_steps is not None:
+        overrides["max_agent_steps"] = args.max_agent_steps
     if args.command == "oracle":
         summary, res = oracle.oracle_scenario(args.scenario, args.episodes, seed=args.seed, search=search,
                                               approach=args.approach, log=_log, **overrides)
@@ -465,6 +497,10 @@ def build_parser() -> argparse.ArgumentParser:
                 add_push_body(p)
         p.add_argument("--approach", default="approach3", choices=tuple(APPROACHES),
                        help="action layout searched (hrp4_mjx.rl.env_config.APPROACHES)")
+        p.add_argument("--action", action="append", default=[], metavar="KEY=VALUE",
+                       help="a wider or other action space than the approach's: an ActionConfig "
+                            "field, e.g. --action action_bound=0.05 --action anti_collision=True "
+                            "(repeatable; the episodes' disturbances are unchanged)")
         p.add_argument("--seed", type=int, default=0,
                        help="the episodes' seed (as the scenario / sweep commands)")
         p.add_argument("--candidates", type=int, default=d.candidates,

@@ -179,9 +179,27 @@ def _run(*args):
     (("oracle-sweep-push", "--forces=-5,10"), "-5,10"),
     (("oracle-sweep-push", "--body", "head"), "head"),
     (("oracle-sweep-slope", "--plan", "nowhere"), "nowhere"),
+    (("oracle", "--scenario", "sim1", "--action", "action_bnd=0.05"), "'action_bnd': not an ActionConfig field"),
+    (("oracle", "--scenario", "sim1", "--action", "action_bound=0"),
+     "ActionConfig.action_bound = 0: must be a finite number > 0"),
+    (("oracle-sweep-slope", "--action", "anti_collision"), "'anti_collision': expected KEY=VALUE"),
 ])
 def test_cli_rejects_bad_flags(tmp_path, args, needle):
     out = _run(*args, "--out", str(tmp_path / "o"))
     assert out.returncode == 2, out.stderr
     assert needle in out.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_action_flags_widen_the_searched_action_space_and_nothing_else():
+    from eval.__main__ import action_overrides
+
+    overrides = action_overrides(["action_bound=0.05", "anti_collision=True"])
+    assert overrides == {"action_bound": 0.05, "anti_collision": True}
+    agent = evaluate.nominal_agent("approach3")
+    base = evaluate.scenario_env_config(agent, "sim3_hard")
+    wide = evaluate.scenario_env_config(agent, "sim3_hard", **overrides)
+    assert (wide.action.action_bound, wide.action.anti_collision) == (0.05, True)
+    assert (base.action.action_bound, base.action.anti_collision) == (0.02, False)
+    # the episodes (plan, slope, pushes) are the scenario's
+    assert wide.replace(action=base.action) == base

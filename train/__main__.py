@@ -10,24 +10,23 @@ are imported only once the flags are checked (--help and flag errors are instant
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
 import difflib
 import json
 import sys
 
-from hrp4_mjx.harness.cli import HelpFormatter, Parser, UsageError, check_out, join_negative_values
+from hrp4_mjx.harness.cli import (
+    HelpFormatter,
+    Parser,
+    UsageError,
+    check_out,
+    join_negative_values,
+    parse_value,
+)
 
 # TrainConfig fields that have a flag of their own (--set refuses them, naming the flag)
 FLAG_KEYS = {"preset": "--preset", "num_envs": "--num-envs", "num_timesteps": "--timesteps",
              "seed": "--seed", "env_overrides": "--set KEY=VALUE with EnvConfig keys"}
-
-
-def _parse_value(text: str):
-    try:
-        return ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        return text  # a bare string (e.g. a plan name)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -95,9 +94,9 @@ def split_sets(items, train_fields, env_fields):
         if key in FLAG_KEYS:
             raise UsageError(f"--set {key}: {key} is set with the flag {FLAG_KEYS[key]}, not --set")
         if key in train_fields:
-            train_kw[key] = _parse_value(value)
+            train_kw[key] = parse_value(value)
         elif key in env_fields:
-            env_kw[key] = _parse_value(value)
+            env_kw[key] = parse_value(value)
         else:
             close = difflib.get_close_matches(key, sorted(train_fields | env_fields), n=3)
             hint = f" (did you mean {', '.join(close)}?)" if close else ""

@@ -6,6 +6,7 @@ jax nor mujoco, so `--help` stays fast."""
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import re
 
@@ -52,6 +53,15 @@ def join_negative_values(argv):
 
 class UsageError(ValueError):
     """A bad flag value: one line on stderr, exit code 2."""
+
+
+def parse_value(text: str):
+    """The VALUE of a KEY=VALUE flag: a Python literal (0.05, True, None, (1, 2)), else the
+    bare string (a plan name)."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
 
 
 def check_out(path: str, is_file: bool = False) -> None:

@@ -270,7 +270,8 @@ def oracle_scenario(scenario: str, episodes: int, seed: int = 0, search: SearchC
     search = search or SearchConfig()
     cfg = evaluate.scenario_env_config(evaluate.nominal_agent(approach), scenario, **overrides)
     res = run_oracle(cfg, episodes, seed=seed, search=search, log=log)
-    return summarize(res, search, scenario=scenario, approach=approach, seed=seed), res
+    return summarize(res, search, scenario=scenario, approach=approach, seed=seed,
+                     action=dataclasses.asdict(cfg.action)), res
 
 
 def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0,
@@ -293,6 +294,7 @@ def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0
               "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
         sweeps.append(sw)
     meta = {"scenario": f"sweep-{grid.kind}", "plan": plan, "approach": approach, "seed": seed,
+            "action": dataclasses.asdict(cfg.action),
             "limits": {"nominal": sweeps[0]["limits"], "oracle": sweeps[1]["limits"]}}
     return summarize(res, search, **meta), sweeps, res
 
