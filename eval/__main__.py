@@ -23,7 +23,7 @@ from hrp4_mjx.harness.cli import (
     UsageError,
     check_out,
     join_negative_values,
-    parse_value,
+    key_value,
 )
 
 
@@ -248,13 +248,10 @@ def action_overrides(items) -> dict:
     fields = {f.name for f in dataclasses.fields(ActionConfig)}
     out = {}
     for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep:
-            raise UsageError(f"--action {item!r}: expected KEY=VALUE")
+        key, value = key_value("--action", item)
         if key not in fields:
             raise UsageError(f"--action {key!r}: not an ActionConfig field; choose from {sorted(fields)}")
-        out[key] = parse_value(value)
+        out[key] = value
     try:
         dataclasses.replace(ActionConfig(), **out)
     except (TypeError, ValueError) as err:

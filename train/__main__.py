@@ -21,7 +21,7 @@ from hrp4_mjx.harness.cli import (
     UsageError,
     check_out,
     join_negative_values,
-    parse_value,
+    key_value,
 )
 
 # TrainConfig fields that have a flag of their own (--set refuses them, naming the flag)
@@ -87,16 +87,13 @@ def split_sets(items, train_fields, env_fields):
     """--set KEY=VALUE items -> (TrainConfig kwargs, EnvConfig overrides)."""
     train_kw, env_kw = {}, {}
     for item in items:
-        if "=" not in item:
-            raise UsageError(f"--set {item!r}: expected KEY=VALUE")
-        key, value = item.split("=", 1)
-        key = key.strip()
+        key, value = key_value("--set", item)
         if key in FLAG_KEYS:
             raise UsageError(f"--set {key}: {key} is set with the flag {FLAG_KEYS[key]}, not --set")
         if key in train_fields:
-            train_kw[key] = parse_value(value)
+            train_kw[key] = value
         elif key in env_fields:
-            env_kw[key] = parse_value(value)
+            env_kw[key] = value
         else:
             close = difflib.get_close_matches(key, sorted(train_fields | env_fields), n=3)
             hint = f" (did you mean {', '.join(close)}?)" if close else ""

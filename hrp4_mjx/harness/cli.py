@@ -55,13 +55,17 @@ class UsageError(ValueError):
     """A bad flag value: one line on stderr, exit code 2."""
 
 
-def parse_value(text: str):
-    """The VALUE of a KEY=VALUE flag: a Python literal (0.05, True, None, (1, 2)), else the
-    bare string (a plan name)."""
+def key_value(flag: str, item: str):
+    """One KEY=VALUE item of `flag` (--set, --action) -> (key, value): the key stripped, the
+    value a Python literal (0.05, True, None, (1, 2)), else the bare string (a plan name)."""
+    key, sep, text = item.partition("=")
+    if not sep:
+        raise UsageError(f"{flag} {item!r}: expected KEY=VALUE")
     try:
-        return ast.literal_eval(text)
+        value = ast.literal_eval(text)
     except (ValueError, SyntaxError):
-        return text
+        value = text
+    return key.strip(), value
 
 
 def check_out(path: str, is_file: bool = False) -> None:
