@@ -11,7 +11,7 @@ import pytest
 
 from hrp4_mjx.control.config import ControllerConfig
 from hrp4_mjx.control.plan import build_plan, step_timing
-from hrp4_mjx.rl.displacement import displace_plan, first_displaced_index, map_xi
+from hrp4_mjx.rl.displacement import displace_plan, first_displaced_index, map_xi, retime_plan
 from hrp4_mjx.rl.env_config import EnvConfig, make_env_config
 
 CFG = ControllerConfig()
@@ -279,3 +279,73 @@ def test_map_xi():
     got = np.asarray(map_xi(jnp.array([-5.0, -1.0, 0.0, 0.5, 1.0, 7.0]), cfg))
     np.testing.assert_allclose(got, [0.75, 0.75, 0.875, 0.9375, 1.0, 1.0], atol=1e-7)
     assert float(map_xi(0.0, ENV)) == 0.5
+
+
+# ---- the step-timing action (retime_plan) ----------------------------------------------
+ENV_T = make_env_config(step_timing_bound=15)
+retime_j = jax.jit(retime_plan, static_argnames="cfg")
+
+
+def retime(plan, tick, u, gate=1.0, cfg=ENV_T, nominal=STRAIGHT):
+    return retime_j(plan, nominal, timing_j(plan, tick), jnp.float32(u), jnp.float32(gate), cfg=cfg)
+
+
+def assert_same_plan(a, b):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.mark.parametrize("tick", [TICK_SS3_HALF, TICK_DS3])
+def test_retime_sets_the_next_swing_and_shifts_later_steps(tick):
+    # Step 3 (single or double support): the next swing not begun is step 4's, which
+    # starts at tick 500; u = 1 makes its single support 70 + 15 = 85 ticks, so step 5
+    # starts at 615 instead of 600, and every later step (and the padding) 15 ticks later.
+    new = retime(STRAIGHT, tick, 1.0)
+    ss, start = np.asarray(STRAIGHT.ss_ticks), np.asarray(STRAIGHT.start_tick)
+    want_ss = ss.copy()
+    want_ss[4] = 85
+    want_start = start.copy()
+    want_start[5:] += 15
+    assert start[4] == 500 and start[5] == 600
+    np.testing.assert_array_equal(np.asarray(new.ss_ticks), want_ss)
+    np.testing.assert_array_equal(np.asarray(new.start_tick), want_start)
+    for name in ("pose", "support_left", "ds_ticks", "num_steps"):
+        np.testing.assert_array_equal(np.asarray(getattr(new, name)), np.asarray(getattr(STRAIGHT, name)))
+    # the current tick's timing (and the tracked swing) is untouched
+    for a, b in zip(jax.tree.leaves(timing_j(new, tick)), jax.tree.leaves(timing_j(STRAIGHT, tick)),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # ... and step 4's swing now ends at 585, its double support at 615
+    t = timing_j(new, 584)
+    assert int(t.index) == 4 and bool(t.single_support)
+    t = timing_j(new, 600)
+    assert int(t.index) == 4 and not bool(t.single_support)
+    assert int(timing_j(new, 615).index) == 5
+
+
+def test_retime_rounds_clips_and_is_absolute():
+    # u = -0.4: round(-6.0) = -6 -> 64 ticks; u = -3 clips to -1 -> 55 ticks
+    assert int(retime(STRAIGHT, TICK_SS3_HALF, -0.4).ss_ticks[4]) == 64
+    assert int(retime(STRAIGHT, TICK_SS3_HALF, -3.0).ss_ticks[4]) == 55
+    # a second action sets the length again from the nominal one, not from the first
+    once = retime(STRAIGHT, TICK_SS3_HALF, 1.0)
+    twice = retime(once, TICK_SS3_HALF + 10, -1.0)
+    assert int(twice.ss_ticks[4]) == 55
+    np.testing.assert_array_equal(np.asarray(twice.start_tick[5:]), np.asarray(STRAIGHT.start_tick[5:]) - 15)
+
+
+def test_retime_zero_action_gate_zero_no_bound_and_end_of_plan_leave_the_plan():
+    assert_same_plan(retime(STRAIGHT, TICK_SS3_HALF, 0.0), STRAIGHT)
+    once = retime(STRAIGHT, TICK_SS3_HALF, 1.0)
+    assert_same_plan(retime(once, TICK_SS3_HALF + 10, -1.0, gate=0.0), once)  # the gate keeps it
+    assert_same_plan(retime(STRAIGHT, TICK_SS3_HALF, 1.0, cfg=ENV), STRAIGHT)  # bound 0: no action
+    # step 18 (the last swing): the next step is the last footstep, which has no swing
+    assert_same_plan(retime(STRAIGHT, 200 + 100 * 17 + 10, 1.0), STRAIGHT)
+    assert_same_plan(retime(STRAIGHT, 10_000, 1.0), STRAIGHT)
+
+
+def test_retime_in_the_initial_double_support_sets_step_1():
+    new = retime(STRAIGHT, 50, -1.0)
+    assert int(new.ss_ticks[1]) == 55
+    np.testing.assert_array_equal(np.asarray(new.start_tick[2:]), np.asarray(STRAIGHT.start_tick[2:]) - 15)
+    assert int(new.start_tick[1]) == 200

@@ -327,3 +327,24 @@ def test_forced_slope_at_reset():
     np.testing.assert_allclose(np.asarray(state.pipeline_state.disturbance.slope), [0.01, -0.02])
     np.testing.assert_array_equal(np.asarray(jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state.disturbance.slope),
                                   [0.0, 0.0])
+
+
+def test_step_timing_action_layout_decoding_and_bound():
+    """The timing entry sits after xi and before the gate; it is clipped to [-1, 1]; a
+    bound that would leave a swing no tick is refused, naming the value."""
+    from hrp4_mjx.rl.env import decode_action, timing_entry
+
+    sizes = lambda **kw: FootstepEnv.sizes_only(make_env_config(**kw))["action_size"]
+    assert sizes(step_timing_bound=15) == 4 and timing_entry(make_env_config("approach3_timing")) == 3
+    assert sizes(step_timing_bound=15, gate=True) == 5
+    assert timing_entry(make_env_config(step_timing_bound=15, learn_xi=True)) == 4
+    assert timing_entry(make_env_config("approach3")) is None
+    cfg = make_env_config("hybrid", step_timing_bound=15)
+    act = decode_action(cfg, jnp.array([0.0, 0.0, 0.0, 3.0, 1.0]), jnp.bool_(False))
+    assert float(act.timing) == 1.0 and float(act.gate) == 1.0
+    act = decode_action(make_env_config("approach3"), jnp.zeros(3), jnp.bool_(False))
+    assert float(act.timing) == 0.0
+    with pytest.raises(ValueError, match="step_timing_bound = -1: must be an int >= 0"):
+        make_env_config(step_timing_bound=-1)
+    with pytest.raises(ValueError, match="step_timing_bound = 40 ticks must be below the single support's 40"):
+        FootstepEnv(make_env_config("approach3_timing", step_timing_bound=40))

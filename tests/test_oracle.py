@@ -160,6 +160,12 @@ def test_gate_layout_keeps_the_zero_action_nominal():
     assert full.shape == (2, 3, 4)
     assert full[0, :, 3].tolist() == [-1.0, -1.0, -1.0] and full[1, :, 3].tolist() == [-1.0, 1.0, -1.0]
     assert oracle.searched_dims(make_env_config("approach3_learned_xi")) == 4
+    # the timing entry is searched too, and opens the gate on its own
+    timed = make_env_config("hybrid", step_timing_bound=15)
+    assert oracle.searched_dims(timed) == 4
+    searched_actions = np.zeros((1, 3, 4), np.float32)
+    searched_actions[0, 2, 3] = -0.5
+    assert oracle.full_actions(searched_actions, timed)[0, :, 4].tolist() == [-1.0, -1.0, 1.0]
 
 
 def _run(*args):

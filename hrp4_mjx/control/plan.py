@@ -293,6 +293,37 @@ def step_timing(plan: Plan, tick) -> StepTiming:
                       support_left=plan.support_left[idx])
 
 
+def retime_next_swing(plan: Plan, timing: StepTiming, ss_ticks) -> Plan:
+    """The plan with the single support of step ``timing.index + 1`` set to ``ss_ticks``.
+
+    Step ``index + 1`` has not begun at the tick ``timing`` describes (the index is the
+    step whose end lies ahead), so neither its swing nor its ZMP ramp is under way: the
+    change moves no reference that is being tracked, unlike a change of the current
+    swing's length (the swing profile is a function of t / T). Every later step (and the
+    padding, which copies the last one) starts ``ss_ticks - old`` ticks later; footstep
+    poses, supports and double supports are unchanged. When step ``index + 1`` is the last
+    footstep (no swing: ss = 0) or beyond, the plan comes back unchanged.
+
+    Args:
+      plan: Plan.
+      timing: StepTiming of the current tick in ``plan``.
+      ss_ticks: () int new single-support length, ticks (clamped to >= 1).
+
+    Returns:
+      Plan differing from ``plan`` at most in ``ss_ticks[index + 1]`` and ``start_tick[k]``
+      for k > index + 1.
+    """
+    s = plan.ss_ticks.shape[0]
+    j = jnp.arange(s, dtype=jnp.int32)
+    nxt = timing.index + 1
+    swings = nxt < plan.num_steps - 1  # step n - 1 (the final double support) has none
+    old = plan.ss_ticks[jnp.minimum(nxt, s - 1)]
+    new = jnp.where(swings, jnp.maximum(jnp.asarray(ss_ticks, jnp.int32), 1), old)
+    shift = (new - old).astype(jnp.int32)
+    return plan.replace(ss_ticks=jnp.where(j == nxt, new, plan.ss_ticks).astype(jnp.int32),
+                        start_tick=(plan.start_tick + jnp.where(j > nxt, shift, 0)).astype(jnp.int32))
+
+
 def plan_end_tick(plan: Plan):
     """() int32 start tick of the last footstep: from then on the robot only stands in
     double support on footsteps n-2 and n-1 (its swings are all done)."""

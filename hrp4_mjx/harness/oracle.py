@@ -52,6 +52,13 @@ differences of one or two episodes per run, within the noise of runs this small)
 time-correlated searches beat random shooting where successes are not rare, and
 restricting them to the failure window gained nothing, so "smooth" is the default.
 
+A step-timing action (`EnvConfig.action.step_timing_bound`, preset approach3_timing) is
+searched like the displacement, with one caveat to the bound: a push's body is drawn
+among the torso, the base and, in single support only, the swing foot, so a candidate
+whose retimed steps put it in double support where the nominal is in single support (or
+the reverse) when a push starts may see that push on another body (same tick, force and
+offset). Its horizon allows every swing the full lengthening.
+
 The action layout is the approach's (`--approach`, approach3's 3 dims by default): the
 displacement (and approach 3b's xi entry) is searched; with a gate (hybrid) the gate is
 open on every agent step a candidate displaces anything and closed otherwise, so the
@@ -71,7 +78,7 @@ import numpy as np
 from hrp4_mjx.control import controller as ctl
 from hrp4_mjx.harness import evaluate
 from hrp4_mjx.harness.oracle_config import SIGMAS, STRATEGIES, SearchConfig
-from hrp4_mjx.rl.env import FootstepEnv
+from hrp4_mjx.rl.env import FootstepEnv, timing_entry
 from hrp4_mjx.rl.env_config import EnvConfig
 from hrp4_mjx.rl.terminations import REASONS
 
@@ -88,16 +95,21 @@ def _open_loop_agent() -> evaluate.Agent:
 
 
 def searched_dims(env_cfg: EnvConfig) -> int:
-    """Action entries the oracle searches: the displacement (3) and approach 3b's xi."""
-    return 3 + int(env_cfg.action.learn_xi)
+    """Action entries the oracle searches: the displacement (3), approach 3b's xi and the
+    step-timing entry (every entry but the gate)."""
+    return FootstepEnv.sizes_only(env_cfg)["action_size"] - int(env_cfg.action.gate)
 
 
 def full_actions(searched: np.ndarray, env_cfg: EnvConfig) -> np.ndarray:
     """(..., T, A) env actions from searched entries (..., T, searched_dims): a gate entry
-    (hybrid layout) open (+1) where the displacement is non-zero, closed (-1) elsewhere."""
+    (hybrid layout) open (+1) where the displacement or the timing entry is non-zero,
+    closed (-1) elsewhere."""
     if not env_cfg.action.gate:
         return searched
     acting = np.any(searched[..., :3] != 0, axis=-1, keepdims=True)
+    t = timing_entry(env_cfg)
+    if t is not None:
+        acting = acting | (searched[..., t:t + 1] != 0)
     return np.concatenate([searched, np.where(acting, 1.0, -1.0).astype(searched.dtype)], axis=-1)
 
 
@@ -107,7 +119,9 @@ def horizon_steps(env: FootstepEnv) -> int:
     if not env.cfg.evaluation.eval_plan:
         raise ValueError("the oracle needs an evaluation config (EnvConfig.evaluation.eval_plan set)")
     plan = ctl.build_plan(env.ctrl, env.cfg.evaluation.eval_plan)
-    end = int(plan.start_tick[int(plan.num_steps) - 3])
+    n = int(plan.num_steps)
+    # the timing action may lengthen every swing (steps 1 .. n - 2) by its bound
+    end = int(plan.start_tick[n - 3]) + (n - 2) * env.cfg.action.step_timing_bound
     return int(min(env.cfg.max_agent_steps, math.ceil(end / env.cfg.action.ticks_per_step) + 1))
 
 

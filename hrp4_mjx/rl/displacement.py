@@ -48,7 +48,15 @@ current plan. Semantics, in the order they are applied by :func:`displace_plan`:
    Only footstep ``k`` is projected; later footsteps are not. A footstep crossed
    *beyond* the box (outside it, on the wrong side) is left alone, as specified.
 
-Never changed: padding slots (``>= num_steps``), footsteps before the first displaced
+The step-timing action (``cfg.action.step_timing_bound > 0``; not in the report, whose
+conclusion names fixed timings as a limit) is applied by :func:`retime_plan`, after the
+displacement: an entry ``u`` in [-1, 1] sets the single support of the next swing not yet
+begun (step ``timing.index + 1``) to its nominal length + ``round(u x bound)`` ticks, and
+shifts the later steps. It is an absolute setting, not an increment: each agent step may
+set it again until that swing begins, and the zero action keeps the nominal timing. With
+a gate of 0 the timing is left as it is.
+
+Never changed by :func:`displace_plan`: padding slots (``>= num_steps``), footsteps before the first displaced
 one, support feet and all timing (``ss_ticks``, ``ds_ticks``, ``start_tick``,
 ``num_steps``). When the first displaced index is past the last footstep (the final
 double support) nothing is displaced.
@@ -62,7 +70,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from hrp4_mjx.control import geometry
-from hrp4_mjx.control.plan import Plan, StepTiming
+from hrp4_mjx.control.plan import Plan, StepTiming, retime_next_swing
 from hrp4_mjx.rl.env_config import EnvConfig
 
 
@@ -196,3 +204,28 @@ def displace_plan(plan: Plan, nominal: Plan, timing: StepTiming, delta, xi, gate
         collision_projected=projected,
     )
     return plan.replace(pose=new.astype(pose.dtype)), info
+
+
+def retime_plan(plan: Plan, nominal: Plan, timing: StepTiming, u, gate, cfg: EnvConfig) -> Plan:
+    """Apply the step-timing action (see the module docstring).
+
+    Args:
+      plan: current Plan; nominal: the episode's original Plan (its ss_ticks are the
+        nominal lengths); timing: StepTiming of the current tick in ``plan``.
+      u: () raw timing entry (clipped to [-1, 1] here).
+      gate: () hybrid-policy gate in {0, 1}; 0 leaves the plan unchanged.
+      cfg: static EnvConfig (cfg.action.step_timing_bound, ticks).
+
+    Returns:
+      Plan: step ``timing.index + 1``'s single support = nominal + round(clip(u) x bound)
+      ticks, later steps shifted (plan.retime_next_swing); ``plan`` itself when the bound
+      is 0 (static) or the gate is closed.
+    """
+    bound = cfg.action.step_timing_bound
+    if not bound:  # static: no timing action
+        return plan
+    s = plan.ss_ticks.shape[0]
+    nxt = jnp.minimum(timing.index + 1, s - 1)
+    change = jnp.round(jnp.clip(jnp.asarray(u, jnp.float32), -1.0, 1.0) * bound).astype(jnp.int32)
+    ss = jnp.where(jnp.asarray(gate) > 0, nominal.ss_ticks[nxt] + change, plan.ss_ticks[nxt])
+    return retime_next_swing(plan, timing, ss)

@@ -116,6 +116,9 @@ def make_env_spec(cfg: EnvConfig | None = None, controller: ctl.Controller | Non
     if mismatch:
         raise ValueError(f"EnvConfig.step_timing = {cfg.step_timing!r} is {timing} but the "
                          f"controller's config has {mismatch}")
+    if cfg.action.step_timing_bound >= ctrl.cfg.ss_ticks:
+        raise ValueError(f"EnvConfig.action.step_timing_bound = {cfg.action.step_timing_bound} ticks must be "
+                         f"below the single support's {ctrl.cfg.ss_ticks} ticks (a swing needs >= 1 tick)")
     robot, ccfg = ctrl.robot, ctrl.cfg
     # the anti-collision box from the robot's sole where not given
     sole_length, sole_width = robot.sole_size
@@ -221,7 +224,8 @@ class Action:
 
     delta: (3,) displacement [dx m, dy m, dyaw rad] in the support frame (action x bound).
     xi: () the geometric scaling over later footsteps (learned or the config's).
-    gate: () float 0/1, whether the displacement is applied.
+    gate: () float 0/1, whether the displacement (and the timing entry) is applied.
+    timing: () the step-timing entry in [-1, 1] (0 without a timing action).
     applied: (3,) clip(delta) x gate: the reward's a (eq. 8-9), before the remaining-swing
       scaling (eq. 8 penalises it more as the swing ends; the scaled one would vanish there).
     """
@@ -230,10 +234,17 @@ class Action:
     xi: jax.Array
     gate: jax.Array
     applied: jax.Array
+    timing: jax.Array
+
+
+def timing_entry(cfg: EnvConfig) -> int | None:
+    """Index of the step-timing entry in the action ([dx, dy, dtheta] [+xi] [+timing]
+    [+gate]), None without a timing action."""
+    return 3 + int(cfg.action.learn_xi) if cfg.action.step_timing_bound else None
 
 
 def decode_action(cfg: EnvConfig, action, residual_flag) -> Action:
-    """Action (3,) [+xi] [+gate] in [-1, 1] -> Action; with cfg.residual.residual_gate (evaluation)
+    """Action (3,) [+xi] [+timing] [+gate] in [-1, 1] -> Action; with cfg.residual.residual_gate (evaluation)
     the displacement acts only while the observer flags a disturbance."""
     ac = cfg.action
     delta = action[:3] * ac.action_bound
@@ -242,17 +253,21 @@ def decode_action(cfg: EnvConfig, action, residual_flag) -> Action:
     if cfg.residual.residual_gate:
         gate = gate * residual_flag.astype(jnp.float32)
     applied = jnp.clip(delta, -ac.action_bound, ac.action_bound) * gate
-    return Action(delta=delta, xi=xi, gate=gate, applied=applied)
+    t = timing_entry(cfg)
+    timing = jnp.clip(action[t], -1.0, 1.0) if t is not None else jnp.zeros(())
+    return Action(delta=delta, xi=xi, gate=gate, applied=applied, timing=timing)
 
 
 def apply_action(spec: EnvSpec, walker: ctl.WalkerState, nominal_plan, act: Action, slope):
     """(walker, timing, DisplacementInfo): the walker with its plan displaced by the action
-    and the gravity the controller knows (the slope's, not the pushes'); timing is the
-    step timing at the current tick (displacement never changes it)."""
+    and retimed by the action (the timing action, if any) and the gravity the controller
+    knows (the slope's, not the pushes'); timing is the step timing at the current tick,
+    which neither edit changes (the retimed step has not begun)."""
     cs = walker.controller
     timing = plan_lib.step_timing(cs.plan, cs.tick)
     new_plan, disp_info = displacement.displace_plan(cs.plan, nominal_plan, timing, act.delta, act.xi,
                                                      act.gate, spec.cfg)
+    new_plan = displacement.retime_plan(new_plan, nominal_plan, timing, act.timing, act.gate, spec.cfg)
     known = ctl.known_gravity(spec.ctrl, slope[0], slope[1], spec.cfg.id_knows_slope)
     return walker.replace(controller=cs.replace(plan=new_plan, gravity=known)), timing, disp_info
 
@@ -582,7 +597,8 @@ class FootstepEnv(Env):
     def sizes_only(cfg: EnvConfig) -> dict:
         """observation_size / action_size of an env with this config, without building it."""
         return {"observation_size": observation_layout(cfg).size,
-                "action_size": 3 + int(cfg.action.learn_xi) + int(cfg.action.gate)}
+                "action_size": 3 + int(cfg.action.learn_xi) + int(cfg.action.step_timing_bound > 0)
+                + int(cfg.action.gate)}
 
     @property
     def single_obs_size(self) -> int:
@@ -706,7 +722,7 @@ def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int =
 
 __all__ = ["FootstepEnv", "EnvSpec", "EnvState", "ForcedDisturbance", "Disturbance", "StepAux", "Transition",
            "Action", "Ticks", "Outcome", "Tracking", "make_env_spec", "make_env_controller", "initial_state",
-           "start_episode", "sample_episode", "decode_action", "apply_action", "force_push", "sample_push",
+           "start_episode", "sample_episode", "decode_action", "timing_entry", "apply_action", "force_push", "sample_push",
            "run_ticks", "episode_outcome", "tracking", "reward_inputs", "step_metrics", "advance_state",
            "reset_where_done", "nominal_angular_momentum", "EpisodeStatsWrapper", "wrap_for_training",
            "REASONS", "TERMINATIONS", "terminal_reasons", "OBS_LAYOUT", "OBS_SIZE", "PUSH_BODY_NAMES",

@@ -71,6 +71,10 @@ class ActionConfig:
     # None: from the robot's sole (length x width + 0.04 m): 0.25 x 0.17 m for HRP-4
     collision_box_x: float | None = None  # m, half-length of that box along the support foot's x
     collision_box_y: float | None = None  # m, half-width along its y
+    # Step-timing action (0: none). An action entry u in [-1, 1] sets the single support
+    # of the next swing not yet begun to its nominal length + round(u x this) ticks
+    # (displacement.retime_plan); must stay below the controller's ss_ticks.
+    step_timing_bound: int = 0
 
     def __post_init__(self):
         validate(self, _ACTION_RULES)
@@ -80,6 +84,7 @@ class ActionConfig:
 _ACTION_RULES = {
     **bool_rules(ActionConfig),
     "ticks_per_step": int_at_least(1),
+    "step_timing_bound": int_at_least(0),
     **{name: unit_interval for name in ("xi", "xi_min", "xi_max")},
     **{name: optional(positive, "from the robot's sole") for name in ("collision_box_x", "collision_box_y")},
     **{name: positive for name in ("action_bound", "saturation_xy", "saturation_yaw")},
@@ -387,6 +392,8 @@ APPROACHES = {
     "approach3_learned_xi": dict(learn_xi=True, xi_min=0.0, xi_max=1.0),
     "approach4_L": dict(xi=0.9, angular_momentum_obs=True, use_ang_mom_reward=True),
     "hybrid": dict(xi=0.9, gate=True),
+    # not the report's: approach 3 plus the step-timing action (next swing +-15 ticks)
+    "approach3_timing": dict(xi=0.9, step_timing_bound=15),
 }
 
 
