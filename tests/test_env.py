@@ -254,6 +254,30 @@ def test_observation_layout_names_every_entry():
     assert FootstepEnv.sizes_only(make_env_config("approach4_L", frame_stack=3))["observation_size"] == 99
     with pytest.raises(KeyError, match="nope"):
         OBS_LAYOUT["nope"]
+    timed = observation_layout(make_env_config("approach3_timing"))
+    assert timed.frame_size == 29 and timed["step_timing"] == slice(27, 29)
+
+
+def test_step_timing_observation_is_the_relative_change_of_the_current_and_next_swing():
+    """Hand numbers on the reference timing's straight plan (70-tick swings): step 4's swing
+    retimed by +14 ticks reads 0.2 as the next swing while the robot is in step 3, and as
+    the current one in step 4; the nominal plan reads zeros."""
+    from hrp4_mjx.control.config import ControllerConfig
+    from hrp4_mjx.control.plan import build_plan, retime_next_swing, step_timing
+    from hrp4_mjx.rl.observation import Measurement, observe
+
+    ccfg = ControllerConfig()
+    plan = build_plan("straight", (0, 0.1, 0), (0, -0.1, 0), ccfg)
+    retimed = retime_next_swing(plan, step_timing(plan, 435), 84)  # step 3 -> step 4's swing
+    layout = observation_layout(make_env_config("approach3_timing"))
+    z3 = jnp.zeros(3)
+    meas = Measurement(com_pos=z3, com_vel=z3, sole_pos=jnp.zeros((2, 3)), zmp=z3, zmp_ref=z3,
+                       base_angvel=z3, ang_mom=z3)
+    vrefs = jnp.zeros((ccfg.plan_capacity, 3))
+    read = lambda p, tick: np.asarray(layout.get(observe(layout, p, plan, tick, meas, vrefs), "step_timing"))
+    np.testing.assert_allclose(read(plan, 435), [0.0, 0.0])
+    np.testing.assert_allclose(read(retimed, 435), [0.0, 0.2], rtol=1e-6)
+    np.testing.assert_allclose(read(retimed, 510), [0.2, 0.0], rtol=1e-6)
 
 
 def test_observation_blocks_read_what_they_say(env, single):

@@ -38,6 +38,9 @@ BASE_FIELDS = (
 )
 # approach 4 (cfg.observation.angular_momentum_obs): L about the support sole and the nominal L_des
 ANG_MOM_FIELDS = (("ang_mom", 3), ("ang_mom_des", 3))
+# with a step-timing action (cfg.action.step_timing_bound > 0): the relative change of the
+# current and of the next single support, (ss - nominal ss) / nominal ss (0 without a swing)
+TIMING_FIELDS = (("step_timing", 2),)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,8 +93,10 @@ class ObsLayout:
 
 
 def observation_layout(cfg: EnvConfig) -> ObsLayout:
-    """The layout of an env of this config (approach 4 adds L, L_des; frame_stack frames)."""
-    fields = BASE_FIELDS + (ANG_MOM_FIELDS if cfg.observation.angular_momentum_obs else ())
+    """The layout of an env of this config (approach 4 adds L, L_des, a step-timing action
+    the timing's change; frame_stack frames)."""
+    fields = (BASE_FIELDS + (ANG_MOM_FIELDS if cfg.observation.angular_momentum_obs else ())
+              + (TIMING_FIELDS if cfg.action.step_timing_bound else ()))
     return ObsLayout(fields=fields, frame_stack=cfg.observation.frame_stack)
 
 
@@ -152,6 +157,11 @@ def observe(layout: ObsLayout, plan: plan_lib.Plan, nominal_plan: plan_lib.Plan,
     if "ang_mom" in layout:
         blocks["ang_mom"] = meas.ang_mom
         blocks["ang_mom_des"] = ang_mom_des
+    if "step_timing" in layout:
+        steps = jnp.stack([timing.index, nxt])
+        nominal_ss = nominal_plan.ss_ticks[steps].astype(jnp.float32)
+        change = (plan.ss_ticks[steps].astype(jnp.float32) - nominal_ss) / jnp.maximum(nominal_ss, 1.0)
+        blocks["step_timing"] = change
     obs = jnp.concatenate([blocks[name] for name in layout.names])
     return jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
 
@@ -166,5 +176,6 @@ def first_stack(layout: ObsLayout, frame):
     return jnp.tile(frame, (layout.frame_stack,))
 
 
-__all__ = ["ObsLayout", "OBS_LAYOUT", "OBS_SIZE", "BASE_FIELDS", "ANG_MOM_FIELDS", "observation_layout",
+__all__ = ["ObsLayout", "OBS_LAYOUT", "OBS_SIZE", "BASE_FIELDS", "ANG_MOM_FIELDS", "TIMING_FIELDS",
+           "observation_layout",
            "Measurement", "measurement_from_ticks", "observe", "push_frame", "first_stack"]
