@@ -370,5 +370,6 @@ def test_step_timing_action_layout_decoding_and_bound():
     assert float(act.timing) == 0.0
     with pytest.raises(ValueError, match="step_timing_bound = -1: must be an int >= 0"):
         make_env_config(step_timing_bound=-1)
-    with pytest.raises(ValueError, match="step_timing_bound = 40 ticks must be below the single support's 40"):
+    with pytest.raises(ValueError,
+                       match="step_timing_bound = 40 ticks must be below the single support's 40"):
         FootstepEnv(make_env_config("approach3_timing", step_timing_bound=40))

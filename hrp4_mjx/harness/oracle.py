@@ -6,9 +6,10 @@ simulator for an open-loop displacement sequence that completes it. Episode e is
 episode `evaluate.run_episodes` plays as episode e with the same seed: the same reset key
 (`evaluate.episode_keys`), hence the same plan, slope and push randomness. Pushes are
 drawn from the episode's key (`EnvState.rng`) inside `FootstepEnv.advance`; their
-timing, force and body depend only on that key and on the step timing, which actions
-never change, so every copy of an episode receives the same pushes whatever its actions
-(checked in tests/test_oracle.py).
+timing, force and body depend only on that key and on the step timing, which footstep
+displacements never change, so every copy of an episode receives the same pushes whatever
+its displacements (checked in tests/test_oracle.py; a step-timing action can change the
+body a push hits, see below).
 
 Why it is an upper bound: a policy maps what it observes to an action, so whatever it
 does in an episode is ONE open-loop action sequence of that episode; the oracle searches

@@ -56,9 +56,9 @@ shifts the later steps. It is an absolute setting, not an increment: each agent 
 set it again until that swing begins, and the zero action keeps the nominal timing. With
 a gate of 0 the timing is left as it is.
 
-Never changed by :func:`displace_plan`: padding slots (``>= num_steps``), footsteps before the first displaced
-one, support feet and all timing (``ss_ticks``, ``ds_ticks``, ``start_tick``,
-``num_steps``). When the first displaced index is past the last footstep (the final
+Never changed by :func:`displace_plan`: padding slots (``>= num_steps``), footsteps
+before the first displaced one, support feet and all timing (``ss_ticks``, ``ds_ticks``,
+``start_tick``, ``num_steps``). When the first displaced index is past the last footstep (the final
 double support) nothing is displaced.
 
 All functions are pure JAX (jittable, vmappable); ``cfg`` is static (hashable).

@@ -722,7 +722,8 @@ def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int =
 
 __all__ = ["FootstepEnv", "EnvSpec", "EnvState", "ForcedDisturbance", "Disturbance", "StepAux", "Transition",
            "Action", "Ticks", "Outcome", "Tracking", "make_env_spec", "make_env_controller", "initial_state",
-           "start_episode", "sample_episode", "decode_action", "timing_entry", "apply_action", "force_push", "sample_push",
+           "start_episode", "sample_episode", "decode_action", "timing_entry", "apply_action", "force_push",
+           "sample_push",
            "run_ticks", "episode_outcome", "tracking", "reward_inputs", "step_metrics", "advance_state",
            "reset_where_done", "nominal_angular_momentum", "EpisodeStatsWrapper", "wrap_for_training",
            "REASONS", "TERMINATIONS", "terminal_reasons", "OBS_LAYOUT", "OBS_SIZE", "PUSH_BODY_NAMES",
