@@ -126,7 +126,8 @@ def cmd_bench(args) -> int:
             json.dump(result, f, indent=2)
 
     result = bench.run_bench(args.num_envs, args.ticks, log=lambda s: print(s, file=sys.stderr, flush=True),
-                             on_row=write, robot=args.robot, mpc_vertical=args.mpc_vertical)
+                             on_row=write, robot=args.robot, mpc_vertical=args.mpc_vertical,
+                             mpc_admm_coords=args.mpc_admm_coords)
     write(result)
     print(json.dumps(result, indent=2))
     return 0
@@ -430,6 +431,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mpc-vertical", choices=("closed_form", "admm"), default="closed_form",
                    help="the IS-MPC's vertical axis: closed form (default) or through the ADMM "
                         "(the solver before it, for a baseline in the same run)")
+    p.add_argument("--mpc-admm-coords", choices=("zmp", "input"), default="zmp",
+                   help="the coordinates the IS-MPC's ADMM iterates in: the ZMP offsets (default, one "
+                        "horizon-square mat-vec per iteration) or the condensed inputs (the solver "
+                        "before it, for a baseline in the same run)")
     p.add_argument("--out", required=True, help="folder: bench.json")
 
     p = command("bench-env", "RL environment agent steps/s vs batch size", cmd_bench_env)

@@ -490,12 +490,12 @@ def test_hard_box_iterate_on_infeasible_ticks_is_finite_and_usable():
           f"max |com_acc| {np.abs(out['com_acc'][:, :2]).max():.2f} m/s^2")
 
 
-@pytest.mark.parametrize("weight", [1e3, 1e4])
-def test_soft_box_matches_exact_soft_qp_on_infeasible_ticks(weight):
-    """With a soft ZMP box the same ticks have a solution: the ADMM iterate equals the exact
-    float64 solution of the soft-constrained QP, and its multipliers stay bounded by
-    weight x the violation."""
-    cfg = dataclasses.replace(REPORT_CFG, mpc_box_soft_weight=weight)
+@pytest.mark.parametrize("weight,coords", [(1e3, "zmp"), (1e4, "zmp"), (1e3, "input")])
+def test_soft_box_matches_exact_soft_qp_on_infeasible_ticks(weight, coords):
+    """With a soft ZMP box the same ticks have a solution: the ADMM iterate (in either of
+    its coordinates) equals the exact float64 solution of the soft-constrained QP, and its
+    multipliers stay bounded by weight x the violation."""
+    cfg = dataclasses.replace(REPORT_CFG, mpc_box_soft_weight=weight, mpc_admm_coords=coords)
     out, rec, solver = _replay(cfg)
     assert out["finite"].all()
     worst_u0 = worst_zmp = 0.0
@@ -544,3 +544,27 @@ def test_vertical_closed_form_reports_a_box_it_would_leave(solver, solve_jit):
     out, _ = solve_jit(solver, x0, zc, ismpc.init_warm_start(solver))
     assert float(out.primal_residual) > 10 * CFG.mpc_primal_tol
     assert bool(ismpc.not_converged(solver, out))
+
+
+def test_zmp_and_input_coordinates_run_the_same_iteration(solver, walk):
+    """The ADMM on the ZMP offsets (the default) and on the condensed inputs are one
+    iteration in two coordinates: from the same warm starts, on closed-loop states with
+    active boxes, they return the same inputs, multipliers and residuals to float32
+    rounding (measured: u within 2e-5 m/s over a whole closed loop)."""
+    assert solver.zmp is not None and solver.qp is None
+    inputs = ismpc.make_ismpc(dataclasses.replace(CFG, mpc_admm_coords="input"))
+    assert inputs.qp is not None and inputs.zmp is None
+    run = jax.jit(jax.vmap(ismpc.solve_ismpc, in_axes=(None, 0, 0, 0)))
+    x0 = jnp.asarray(walk["x0"][SAMPLES], jnp.float32)
+    centre = jnp.asarray(walk["centre"][SAMPLES], jnp.float32)
+    warm = jax.tree_util.tree_map(lambda v: v[SAMPLES], walk["warm"])
+    (zmp, w_zmp), (inp, w_inp) = run(solver, x0, centre, warm), run(inputs, x0, centre, warm)
+    np.testing.assert_allclose(zmp.u, inp.u, atol=5e-5)
+    np.testing.assert_allclose(zmp.zmp_traj, inp.zmp_traj, atol=1e-6)
+    np.testing.assert_allclose(w_zmp.y[:, :2, :N], w_inp.y[:, :2, :N], atol=1e-3, rtol=1e-3)
+    np.testing.assert_allclose(w_zmp.z, w_inp.z, atol=1e-6)
+    np.testing.assert_allclose(zmp.primal_residual, inp.primal_residual, atol=1e-5)
+    np.testing.assert_allclose(zmp.dual_residual, inp.dual_residual, atol=2e-4, rtol=0.05)
+    # not a vacuous comparison: the boxes are active on these states, so the multipliers
+    # are not all zero
+    assert float(jnp.max(jnp.abs(w_inp.y[:, :2, :N]))) > 1e-3

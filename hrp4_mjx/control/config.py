@@ -75,6 +75,12 @@ class ControllerConfig:
     # horizon-square mat-vec, ismpc.py) and reports any box violation as its primal
     # residual; "admm" runs it through the ADMM iterations with the horizontal axes.
     mpc_vertical: str = "closed_form"
+    # The coordinates the ADMM iterates in. "zmp": the ZMP offsets (zmp_k - zmp_0), where
+    # the box rows are the identity, so an iteration is one horizon-square mat-vec per
+    # axis; "input": the condensed inputs u, with the stability equality eliminated by a
+    # null-space basis (one (2N - 1)-square mat-vec per axis). Both run the same iteration
+    # (same per-row penalties, ismpc.py), so their iterates agree to rounding.
+    mpc_admm_coords: str = "zmp"
     # "not converged" (the report's IS-MPC solver failure) when a residual exceeds these
     mpc_primal_tol: float = 1e-3  # m: ZMP outside its box
     mpc_dual_tol: float = 1e-2  # m/s: cost-gradient residual
@@ -139,6 +145,7 @@ _CONTROLLER_RULES = {
     "mpc_admm_alpha": open_interval(0.0, 2.0),
     "id_linalg": one_of(("auto", "jnp", "library")),
     "mpc_vertical": one_of(("closed_form", "admm")),
+    "mpc_admm_coords": one_of(("zmp", "input")),
     "step_height": non_negative,
     **bool_rules(ControllerConfig),
 }

@@ -25,6 +25,21 @@ c - zmp, which keeps it exact far from the origin.
 P and A depend on neither state nor plan: the solver is built once and shared by every
 robot and tick; the axes under ADMM are solved as one iterate (one GEMM per iteration).
 
+The ADMM iterates in ZMP coordinates (cfg.mpc_admm_coords = "zmp", the default): the
+unknowns are the ZMP offsets zeta = dt L u (zeta_k = zmp_{k+1} - zmp_0), in which the box
+rows are the identity and the cost is banded,
+
+    P_zeta = (2 / dt^2) D'D + 2 w I   (D = L^-1: first differences),   q_zeta = 2 w (zmp_0 - zc),
+
+and the stability row becomes a~ = D'a / dt. OSQP's iteration (the x-update exact, the
+z-update a clip) does not depend on the coordinates of x, only on the rows and their
+penalties, so with the penalties of the "input" solver (qp.py's Ruiz-equilibrated rho,
+unscaled: rho_i = rho E_i^2 / c) both produce the same iterates. Here the x-update with
+the stability equality is one fixed (N, N) matrix S = (I - h a~') K^-1 (K = P_zeta + R,
+h = K^-1 a~ / (a~'K^-1 a~)), and the z-prediction A x is x itself: one horizon-square
+mat-vec per axis and iteration, against a (2N - 1)-square one in the condensed inputs
+(the null-space reduction leaves N - 1 variables and N box rows, fused in one matrix).
+
 The vertical axis only rests: its ZMP (the ground height, zc = 0) moves by rounding
 errors, never near its box. Its QP is then the equality-constrained one, solved exactly
 (cfg.mpc_vertical = "closed_form", the default) from the KKT system
@@ -44,6 +59,7 @@ from flax import struct
 
 from hrp4_mjx.control import qp as qp_lib
 from hrp4_mjx.control.config import ControllerConfig
+from hrp4_mjx.control.linalg import mm
 
 
 @struct.dataclass
@@ -58,10 +74,26 @@ class VerticalSolve:
 
 
 @struct.dataclass
+class ZmpAdmm:
+    """Constant data of the ADMM iterated on the ZMP offsets zeta (float32, see above)."""
+
+    step: jax.Array  # (N, N) S' (row-vector form): zeta~ = (R z - y - q_zeta) @ step + h b
+    stab_gain: jax.Array  # (N,) h: the stability rhs b's part of zeta~
+    rho: jax.Array  # (N,) unscaled penalty R of each box row
+    soft_keep: jax.Array | None  # (N,) R / (R + M) of soft box rows; None: a hard box
+    stab_row: jax.Array  # (N,) a (u coordinates): residuals and the stability multiplier
+    stab_row_sq: jax.Array  # () a'a
+    alpha: float = struct.field(pytree_node=False)  # over-relaxation
+
+
+@struct.dataclass
 class IsmpcSolver:
     """Constant IS-MPC data (a pytree; build with `make_ismpc`)."""
 
-    qp: qp_lib.AdmmQP
+    # the ADMM: on the condensed inputs (qp, cfg.mpc_admm_coords = "input") or on the ZMP
+    # offsets (zmp); the other is None
+    qp: qp_lib.AdmmQP | None
+    zmp: ZmpAdmm | None
     stab_coef: jax.Array  # (2,) b = coef[0] (c - c* - zmp) + coef[1] c_dot
     rest_offset: jax.Array  # (3,) c* per axis: -gz/eta^2 (0, 0, h)
     gz: jax.Array  # (3,) [0, 0, -g], m/s^2
@@ -168,16 +200,47 @@ def make_ismpc(cfg: ControllerConfig) -> IsmpcSolver:
         f32 = lambda v: jnp.asarray(v, jnp.float32)
         vertical = VerticalSolve(p_inv=f32(p_inv), gain_b=f32(g / ag), g=f32(g),
                                  stab_row=f32(mats["stab_row"]), stab_mult=f32(1.0 / ag))
-    qp = qp_lib.make_admm_qp(mats["P"], a, eq_rows=(n,), rho=cfg.mpc_admm_rho,
-                             sigma=cfg.mpc_admm_sigma, alpha=cfg.mpc_admm_alpha,
-                             soft_weight=cfg.mpc_box_soft_weight)
+    qp, zmp = None, None
+    if cfg.mpc_admm_coords == "input":
+        qp = qp_lib.make_admm_qp(mats["P"], a, eq_rows=(n,), rho=cfg.mpc_admm_rho,
+                                 sigma=cfg.mpc_admm_sigma, alpha=cfg.mpc_admm_alpha,
+                                 soft_weight=cfg.mpc_box_soft_weight)
+    else:
+        zmp = _make_zmp_admm(cfg, mats, a)
     return IsmpcSolver(
-        qp=qp, vertical=vertical, stab_coef=jnp.asarray(coef[:2], jnp.float32),
+        qp=qp, zmp=zmp, vertical=vertical, stab_coef=jnp.asarray(coef[:2], jnp.float32),
         rest_offset=jnp.asarray([0.0, 0.0, cfg.g / cfg.eta**2], jnp.float32),
         gz=jnp.asarray([0.0, 0.0, -cfg.g], jnp.float32), eta=float(cfg.eta), dt=float(cfg.dt_s),
         zmp_weight=float(cfg.mpc_zmp_weight), half_foot=0.5 * float(cfg.foot_size), horizon=n,
         iters=int(cfg.mpc_admm_iters), primal_tol=float(cfg.mpc_primal_tol),
         dual_tol=float(cfg.mpc_dual_tol))
+
+
+def _make_zmp_admm(cfg: ControllerConfig, mats: dict, a: np.ndarray) -> ZmpAdmm:
+    """The ZMP-coordinate iteration with the "input" solver's penalties (float64 build).
+
+    The penalties come from the equilibration of the condensed problem (qp.reduced_problem),
+    so cfg.mpc_admm_rho means the same in both coordinates. sigma (the proximal term, 1e-6
+    on the scaled variables) is left out: K is positive definite without it.
+    """
+    n, dt, w = cfg.horizon, cfg.dt_s, cfg.mpc_zmp_weight
+    red = qp_lib.reduced_problem(mats["P"], a, (n,))
+    rho = cfg.mpc_admm_rho * red["e"] ** 2 / red["c"]  # (N,) unscaled, one per box row
+    diff = np.eye(n) - np.eye(n, k=-1)  # D = L^-1
+    p_zeta = (2.0 / dt**2) * diff.T @ diff + 2.0 * w * np.eye(n)
+    stab_zeta = diff.T @ mats["stab_row"] / dt  # a~: a'u = a~'zeta
+    k_inv = np.linalg.inv(p_zeta + np.diag(rho))
+    g = k_inv @ stab_zeta
+    h = g / float(stab_zeta @ g)
+    step = (np.eye(n) - np.outer(h, stab_zeta)) @ k_inv  # S
+    soft_keep = None
+    if cfg.mpc_box_soft_weight is not None:
+        soft_keep = rho / (rho + cfg.mpc_box_soft_weight)
+    f32 = lambda v: jnp.asarray(v, jnp.float32)
+    stab_row = mats["stab_row"]
+    return ZmpAdmm(step=f32(step.T), stab_gain=f32(h), rho=f32(rho),
+                   soft_keep=None if soft_keep is None else f32(soft_keep), stab_row=f32(stab_row),
+                   stab_row_sq=f32(stab_row @ stab_row), alpha=float(cfg.mpc_admm_alpha))
 
 
 def init_warm_start(solver: IsmpcSolver) -> IsmpcWarmStart:
@@ -233,6 +296,47 @@ def _solve_vertical(solver: IsmpcSolver, q: jax.Array, lo: jax.Array, hi: jax.Ar
     return u, ax, primal, jnp.max(jnp.abs(grad))
 
 
+def _solve_zmp_admm(solver: IsmpcSolver, dev, q, lo, hi, u_warm, y_warm, iters: int):
+    """`iters` ADMM iterations on the ZMP offsets of k axes (k, N) at once.
+
+    dev (k, N) zmp_0 - zc; q, lo, hi as qp_data gives them for those axes; u_warm (k, N)
+    the shifted inputs and y_warm (k, N + 1) the shifted multipliers of the previous tick.
+    Returns (AdmmState in the input solver's terms: x = u (k, N), z (k, N + 1), y (k, N + 1)
+    with the stability multiplier in row N), and the max over axes of OSQP's unscaled
+    residuals of the condensed problem (so both coordinates report the same status).
+    """
+    zs, dt = solver.zmp, solver.dt
+    b = lo[:, -1]
+    lo_box, hi_box = lo[:, :-1], hi[:, :-1]  # the box rows are the identity on zeta
+    rho, alpha = zs.rho, zs.alpha
+    # the x-update's part that stays fixed over the iterations: -S q_zeta + h b
+    fixed = -mm(2.0 * solver.zmp_weight * dev, zs.step) + zs.stab_gain * b[:, None]
+    zeta_w = dt * jnp.cumsum(u_warm, axis=-1)  # OSQP's warm start z = A x
+
+    def body(carry, _):
+        x, z, y = carry
+        x_new = mm(rho * z - y, zs.step) + fixed  # exact x-update on a~'zeta = b
+        x = alpha * x_new + (1.0 - alpha) * x
+        z_new, y = qp_lib.relaxed_box_step(x_new, z, y, rho, lo_box, hi_box, alpha, zs.soft_keep)  # rows = I
+        return (x, z_new, y), None
+
+    (zeta, z, y), _ = jax.lax.scan(body, (zeta_w, zeta_w, y_warm[:, :-1]), None, length=iters)
+    u = jnp.diff(zeta, axis=-1, prepend=0.0) / dt
+    stab = jnp.sum(zs.stab_row * u, axis=-1)  # a'u
+    primal = jnp.maximum(jnp.max(jnp.abs(zeta - z), axis=-1), jnp.abs(stab - b))
+    if zs.soft_keep is not None:  # soft rows: z may leave the box, so report how far x does
+        over = jnp.maximum(zeta - hi_box, lo_box - zeta)
+        primal = jnp.maximum(primal, jnp.max(jnp.maximum(over, 0.0), axis=-1))
+    # dual: P u + q + A_in'y + a lam, with P u = 2 u + 2 w dt L'zeta and A_in'y = dt L'y
+    # (cumulative sums), lam the least-squares stability multiplier
+    grad = 2.0 * u + dt * _reverse_cumsum(2.0 * solver.zmp_weight * zeta + y) + q
+    lam = -jnp.sum(zs.stab_row * grad, axis=-1) / zs.stab_row_sq
+    grad = grad + lam[:, None] * zs.stab_row
+    state = qp_lib.AdmmState(x=u, z=jnp.concatenate([z, b[:, None]], axis=-1),
+                             y=jnp.concatenate([y, lam[:, None]], axis=-1))
+    return state, jnp.max(primal), jnp.max(jnp.abs(grad))
+
+
 def solve_ismpc(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array,
                 warm: IsmpcWarmStart) -> tuple[IsmpcOutput, IsmpcWarmStart]:
     """One IS-MPC solve for one robot.
@@ -248,13 +352,18 @@ def solve_ismpc(solver: IsmpcSolver, x0: jax.Array, zmp_centre: jax.Array,
     q, lo, hi = qp_data(solver, x0, zmp_centre)
     admm = 3 if solver.vertical is None else 2  # axes solved by the ADMM (x, y[, z])
     u_w = _shift(warm.u[:admm])
-    # Warm start as OSQP does: the shifted primal, z = A x, the shifted duals (the
-    # stability multiplier is not used by the iteration: that row is eliminated).
-    z_w = jnp.matmul(u_w, solver.qp.a.T, precision=qp_lib.HIGHEST)
+    # the stability multiplier (row N) is not used by the iteration: that row is eliminated
     y_w = jnp.concatenate([_shift(warm.y[:admm, :-1]), warm.y[:admm, -1:]], axis=1)
-    state, info = qp_lib.solve(solver.qp, q[:admm], lo[:admm], hi[:admm],
-                               qp_lib.AdmmState(x=u_w, z=z_w, y=y_w), solver.iters)
-    primal, dual = jnp.max(info.primal_residual), jnp.max(info.dual_residual)
+    if solver.zmp is not None:
+        dev = x0[:admm, 2:3] - jnp.asarray(zmp_centre, jnp.float32)[:admm]
+        state, primal, dual = _solve_zmp_admm(solver, dev, q[:admm], lo[:admm], hi[:admm], u_w,
+                                              y_w, solver.iters)
+    else:
+        # Warm start as OSQP does: the shifted primal, z = A x, the shifted duals.
+        z_w = jnp.matmul(u_w, solver.qp.a.T, precision=qp_lib.HIGHEST)
+        state, info = qp_lib.solve(solver.qp, q[:admm], lo[:admm], hi[:admm],
+                                   qp_lib.AdmmState(x=u_w, z=z_w, y=y_w), solver.iters)
+        primal, dual = jnp.max(info.primal_residual), jnp.max(info.dual_residual)
     if solver.vertical is not None:
         u_v, z_v, primal_v, dual_v = _solve_vertical(solver, q[2], lo[2], hi[2])
         state = qp_lib.AdmmState(x=jnp.concatenate([state.x, u_v[None]]),

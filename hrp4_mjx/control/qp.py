@@ -112,6 +112,35 @@ def _ruiz(p: np.ndarray, a: np.ndarray, iters: int) -> tuple[np.ndarray, np.ndar
     return d, e, c
 
 
+def reduced_problem(p: np.ndarray, a: np.ndarray, eq_rows: tuple, ruiz_iters: int = 10) -> dict:
+    """The equality-eliminated, equilibrated problem that `make_admm_qp` iterates on.
+
+    x = A_eq^+ b + Z v (Z an orthonormal basis of null(A_eq)); the reduced Hessian
+    p_r = Z'P Z and rows a_r = A_in Z are Ruiz-equilibrated (c D p_r D, E a_r D). A scaled
+    penalty rho on row i is the unscaled penalty rho E_i^2 / c on the original row: that
+    is how a solver iterating in other coordinates reproduces this one's iteration.
+    Returns dict(in_rows, basis, eq_pinv, eq_mult, p_r, a_r, d, e, c), float64.
+    """
+    n, m = p.shape[0], a.shape[0]
+    in_rows = tuple(i for i in range(m) if i not in set(eq_rows))
+    a_eq, a_in = a[list(eq_rows)], a[list(in_rows)]
+    if eq_rows:
+        _, s, vt = np.linalg.svd(a_eq)
+        rank = int(np.sum(s > s.max() * 1e-12))
+        if rank < len(eq_rows):
+            raise ValueError("equality rows must be linearly independent")
+        basis = vt[rank:].T  # (n, n - rank), orthonormal
+        eq_pinv = np.linalg.pinv(a_eq)
+        eq_mult = -np.linalg.solve(a_eq @ a_eq.T, a_eq)
+    else:
+        basis, eq_pinv, eq_mult = np.eye(n), np.zeros((n, 0)), np.zeros((0, n))
+    p_r = basis.T @ p @ basis
+    a_r = a_in @ basis
+    d, e, c = _ruiz(p_r, a_r, ruiz_iters)
+    return dict(in_rows=in_rows, basis=basis, eq_pinv=eq_pinv, eq_mult=eq_mult, p_r=p_r, a_r=a_r,
+                d=d, e=e, c=c)
+
+
 def make_admm_qp(p, a, *, eq_rows=(), rho=0.1, sigma=1e-6, alpha=1.6, ruiz_iters=10,
                  soft_weight=None) -> AdmmQP:
     """Builds the constant solver data (numpy float64, once).
@@ -141,27 +170,11 @@ def make_admm_qp(p, a, *, eq_rows=(), rho=0.1, sigma=1e-6, alpha=1.6, ruiz_iters
     """
     p = np.asarray(p, np.float64)
     a = np.asarray(a, np.float64)
-    n, m = p.shape[0], a.shape[0]
     eq_rows = tuple(int(i) for i in eq_rows)
-    in_rows = tuple(i for i in range(m) if i not in set(eq_rows))
-    a_eq, a_in = a[list(eq_rows)], a[list(in_rows)]
-
-    if eq_rows:
-        _, s, vt = np.linalg.svd(a_eq)
-        rank = int(np.sum(s > s.max() * 1e-12))
-        if rank < len(eq_rows):
-            raise ValueError("equality rows must be linearly independent")
-        basis = vt[rank:].T  # (n, n - rank), orthonormal
-        eq_pinv = np.linalg.pinv(a_eq)
-        eq_mult = -np.linalg.solve(a_eq @ a_eq.T, a_eq)
-    else:
-        basis, eq_pinv, eq_mult = np.eye(n), np.zeros((n, 0)), np.zeros((0, n))
-
-    p_r = basis.T @ p @ basis
-    a_r = a_in @ basis
-    d, e, c = _ruiz(p_r, a_r, ruiz_iters)
-    p_s = c * d[:, None] * p_r * d[None, :]
-    a_s = e[:, None] * a_r * d[None, :]
+    red = reduced_problem(p, a, eq_rows, ruiz_iters)
+    in_rows, basis, d, e, c = red["in_rows"], red["basis"], red["d"], red["e"], red["c"]
+    p_s = c * d[:, None] * red["p_r"] * d[None, :]
+    a_s = e[:, None] * red["a_r"] * d[None, :]
     n_r, m_i = p_s.shape[0], a_s.shape[0]
     rho_v = np.broadcast_to(np.asarray(rho, np.float64), (m_i,)).copy()
     if np.any(rho_v <= 0):
@@ -184,8 +197,8 @@ def make_admm_qp(p, a, *, eq_rows=(), rho=0.1, sigma=1e-6, alpha=1.6, ruiz_iters
 
     f32 = lambda v: jnp.asarray(v, jnp.float32)
     return AdmmQP(
-        p=f32(p), a=f32(a), eq_pinv=f32(eq_pinv), basis=f32(basis * d[None, :]),
-        a_in=f32(a_in), eq_mult=f32(eq_mult), step=f32(step), q_step=f32(q_step),
+        p=f32(p), a=f32(a), eq_pinv=f32(red["eq_pinv"]), basis=f32(basis * d[None, :]),
+        a_in=f32(a[list(in_rows)]), eq_mult=f32(red["eq_mult"]), step=f32(step), q_step=f32(q_step),
         d_scale=f32(d), e_scale=f32(e), cost_scale=float(c), rho=f32(rho_v),
         soft_keep=None if soft_keep is None else f32(soft_keep),
         sigma=float(sigma), alpha=float(alpha), eq_rows=eq_rows, in_rows=in_rows)
@@ -196,6 +209,20 @@ def init_state(qp: AdmmQP, batch_shape: tuple = ()) -> AdmmState:
     n, m = qp.a.shape[1], qp.a.shape[0]
     zeros = lambda k: jnp.zeros(batch_shape + (k,), jnp.float32)
     return AdmmState(x=zeros(n), z=zeros(m), y=zeros(m))
+
+
+def relaxed_box_step(z_tilde, z, y, rho, lower, upper, alpha: float, soft_keep=None):
+    """OSQP's z- and y-updates on box rows lower <= z <= upper, after the x-update gave the
+    rows' values z_tilde: over-relaxation by alpha, projection onto the box (or, for a soft
+    box, the prox of its penalty: the fraction soft_keep = rho / (rho + M), in the rows'
+    units, of the overshoot is kept), dual ascent. Returns (z, y). Shared by the
+    condensed-input and the ZMP-offset iterations."""
+    z_relaxed = alpha * z_tilde + (1.0 - alpha) * z
+    target = z_relaxed + y / rho
+    z_new = jnp.clip(target, lower, upper)
+    if soft_keep is not None:
+        z_new = z_new + soft_keep * (target - z_new)
+    return z_new, y + rho * (z_relaxed - z_new)
 
 
 def solve(qp: AdmmQP, q, lower, upper, warm: AdmmState, iters: int) -> tuple[AdmmState, AdmmInfo]:
@@ -234,12 +261,7 @@ def solve(qp: AdmmQP, q, lower, upper, warm: AdmmState, iters: int) -> tuple[Adm
         out = _mm(jnp.concatenate([v, rho * z - y], axis=-1), qp.step) - q_part
         v_t, z_t = out[..., :n_r], out[..., n_r:]
         v = alpha * v_t + (1.0 - alpha) * v
-        z_r = alpha * z_t + (1.0 - alpha) * z
-        target = z_r + y / rho
-        z_new = jnp.clip(target, l_bar, u_bar)
-        if qp.soft_keep is not None:  # prox of the soft box penalty
-            z_new = z_new + qp.soft_keep * (target - z_new)
-        y = y + rho * (z_r - z_new)
+        z_new, y = relaxed_box_step(z_t, z, y, rho, l_bar, u_bar, alpha, qp.soft_keep)
         return (v, z_new, y), None
 
     (v_bar, z_bar, y_bar), _ = jax.lax.scan(body, (v_bar, z_bar, y_bar), None, length=iters)
