@@ -12,6 +12,8 @@ warm-up call (so compiles are excluded), on the device JAX picks.
 
 from __future__ import annotations
 
+import os
+import subprocess
 import time
 
 import jax
@@ -19,7 +21,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from hrp4_mjx.control import controller as ctl
-from hrp4_mjx.control import ismpc, wbc
+from hrp4_mjx.control import ismpc, kinematics, wbc
 from hrp4_mjx.control.robot import load_robot
 
 REFERENCE_CPU_TICK_S = 2.5e-3  # reference controller, one CPU core (shared/reference/README)
@@ -40,14 +42,17 @@ def _batched(tree, batch: int):
 
 
 def run_bench(batch_sizes, ticks: int, log=print, on_row=None, robot: str = "hrp4",
-              timing: str = "report", mpc_vertical: str = "closed_form") -> dict:
+              timing: str = "report", mpc_vertical: str = "closed_form",
+              mpc_admm_coords: str = "zmp") -> dict:
     """Control ticks/s vs batch, with the stage split and raw mjx.step at the same batch.
     timing: the step timing (config.STEP_TIMINGS); the default is the environment's, the
     report's 40 / 30 / 150, whose 150-tick preview sizes the IS-MPC's QP. mpc_vertical:
-    ControllerConfig.mpc_vertical ("admm" times the solver before the closed form)."""
+    ControllerConfig.mpc_vertical ("admm" times the solver before the closed form);
+    mpc_admm_coords: ControllerConfig.mpc_admm_coords ("input" times the solver before the
+    ZMP-coordinate iteration)."""
     robot = load_robot(robot)
-    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, timing=timing,
-                                                                    mpc_vertical=mpc_vertical))
+    solver_choice = dict(mpc_vertical=mpc_vertical, mpc_admm_coords=mpc_admm_coords)
+    ctrl = ctl.make_controller(robot, ctl.default_controller_config(robot, timing=timing, **solver_choice))
     plan = ctl.build_plan(ctrl, "straight")
     m = robot.mjx_model
     results = []
@@ -87,6 +92,23 @@ def run_bench(batch_sizes, ticks: int, log=print, on_row=None, robot: str = "hrp
             return jax.lax.scan(body, p.task_acc, None, length=ticks)[1]
         id_s = _time(jax.jit(jax.vmap(id_loop)), problem)
 
+        # measurement alone: kinematics.measure (the Jacobians, their bias accelerations,
+        # the mass matrix, the bias forces) on forwarded data; the fields its products read are
+        # nudged by the previous iteration's output, so that the loop is not hoisted
+        forwarded = jax.jit(jax.vmap(lambda d: mjx.fwd_velocity(m, mjx.fwd_position(m, d))))(data)
+
+        def measure_loop(d):
+            def body(c, _):
+                nudged = d.replace(cvel=d.cvel + c, cdof=d.cdof + c, cdof_dot=d.cdof_dot + c,
+                                   subtree_com=d.subtree_com + c, xpos=d.xpos + c,
+                                   site_xpos=d.site_xpos + c, qvel=d.qvel + c)
+                meas = kinematics.measure(robot, nudged)
+                out = (meas.com_jac.sum() + meas.sole_jac.sum() + meas.sole_bias_acc.sum()
+                       + meas.torso_jac.sum() + meas.base_bias_acc.sum())
+                return 1e-9 * jnp.tanh(out), meas.com_vel
+            return jax.lax.scan(body, jnp.zeros(()), None, length=ticks)[1]
+        measure_s = _time(jax.jit(jax.vmap(measure_loop)), forwarded)
+
         row = {
             "num_envs": batch,
             "ticks": ticks,
@@ -99,21 +121,44 @@ def run_bench(batch_sizes, ticks: int, log=print, on_row=None, robot: str = "hrp
                 "physics": 1e3 * physics_s / ticks,
                 "ismpc": 1e3 * mpc_s / ticks,
                 "id": 1e3 * id_s / ticks,
-                "rest": 1e3 * max(full_s - physics_s - mpc_s - id_s, 0.0) / ticks,
+                "measure": 1e3 * measure_s / ticks,
+                "rest": 1e3 * max(full_s - physics_s - mpc_s - id_s - measure_s, 0.0) / ticks,
             },
         }
         log(f"[bench] B={batch}: {row['control_ticks_per_s']:.0f} ticks/s, mjx.step "
             f"{row['mjx_step_steps_per_s']:.0f} steps/s, split {row['time_per_tick_ms']}")
         results.append(row)
         if on_row:
-            on_row(_summary(results, timing, mpc_vertical))
-    return _summary(results, timing, mpc_vertical)
+            on_row(_summary(results, timing, solver_choice))
+    return _summary(results, timing, solver_choice)
 
 
-def _summary(results, timing: str, mpc_vertical: str) -> dict:
+def source_revision() -> str | None:
+    """The commit the measured code came from, so that a figure names its code: `git rev-parse`
+    in a checkout, else a REVISION file at the tree's root (an exported tree, e.g. `git
+    archive` plus `git rev-parse HEAD > REVISION`, has no .git), else None."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    try:
+        out = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=10)
+        if out.returncode == 0 and out.stdout.strip():
+            dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+                                   capture_output=True, text=True, timeout=10).stdout.strip()
+            return out.stdout.strip() + ("+uncommitted" if dirty else "")
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    path = os.path.join(root, "REVISION")
+    if os.path.isfile(path):
+        with open(path) as f:
+            return f.read().strip()[:12] or None
+    return None
+
+
+def _summary(results, timing: str, solver_choice: dict) -> dict:
     return {
+        "revision": source_revision(),
         "step_timing": timing,
-        "mpc_vertical": mpc_vertical,
+        **solver_choice,
         "device": str(jax.devices()[0].device_kind),
         "platform": jax.default_backend(),
         "jax_version": jax.__version__,
@@ -172,5 +217,5 @@ def run_env_bench(batch_sizes, agent_steps: int, approach: str = "approach3", lo
 
 
 def _env_summary(approach: str, cfg, rows) -> dict:
-    return {"device": str(jax.devices()[0].device_kind), "approach": approach,
+    return {"revision": source_revision(), "device": str(jax.devices()[0].device_kind), "approach": approach,
             "step_timing": cfg.step_timing, "jax_version": jax.__version__, "results": list(rows)}
