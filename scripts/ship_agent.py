@@ -52,17 +52,26 @@ def reference_observations(out: str, scenario: str, steps: int, episodes: int = 
     act = jax.jit(agent.act)
     state = reset(evaluate.episode_keys(seed, episodes))
     key = jax.random.PRNGKey(seed)
-    obs, actions = [], []
+    obs = []
     for _ in range(steps):
         key, sub = jax.random.split(key)
-        a = act(state.obs, sub)
         obs.append(np.asarray(state.obs))
-        actions.append(np.asarray(a))
-        state, _ = advance(state, a)
-    obs, actions = np.concatenate(obs), np.concatenate(actions)
-    p_act = (np.asarray(jax.jit(agent.gate_prob)(obs)) if agent.gate_prob is not None
-             else np.zeros(len(obs), np.float32))
-    np.savez_compressed(os.path.join(out, "reference_actions.npz"), obs=obs, action=actions, p_act=p_act,
+        state, _ = advance(state, act(state.obs, sub))
+    return write_reference(out, np.concatenate(obs), scenario=scenario, seed=seed, agent=agent)
+
+
+def write_reference(out: str, obs, scenario: str = "", seed: int = 0, agent=None):
+    """Stores `obs` with the shipped agent's deterministic actions (and a hybrid's p(act)) on
+    them, computed as evaluate.reference_action_error will recompute them. `agent`: the one
+    loaded from `out` with deterministic=True, if the caller has it (else it is loaded)."""
+    import numpy as np
+
+    from hrp4_mjx.harness import evaluate
+
+    obs = np.asarray(obs, np.float32)
+    agent = agent if agent is not None else evaluate.load_agent(out, deterministic=True)
+    actions, p_act = evaluate.deterministic_actions(agent, obs)
+    np.savez_compressed(os.path.join(out, evaluate.REFERENCE_ACTIONS), obs=obs, action=actions, p_act=p_act,
                         scenario=scenario, seed=seed)
     return obs, actions
 
@@ -83,8 +92,12 @@ def main(argv=None) -> int:
         return 2
     step = copy_run(args.run, args.out)
     obs, actions = reference_observations(args.out, args.scenario, args.steps)
+    from hrp4_mjx.harness import evaluate
+
+    # read back from the shipped folder, as the CPU test will
+    check = evaluate.reference_action_error(args.out)
     print(json.dumps({"agent": args.out, "checkpoint_step": step, "reference_obs": list(obs.shape),
-                      "mean_abs_action": float(abs(actions).mean())}))
+                      "mean_abs_action": float(abs(actions).mean()), "read_back_error": check}))
     return 0
 
 

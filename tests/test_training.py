@@ -3,8 +3,10 @@ folder, checkpoints, resume and the policy loader, for the standard and the hybr
 Slow by nature (each ppo.train compiles the env step twice): one run per head, shared."""
 
 import csv
+import importlib.util
 import json
 import os
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -211,6 +213,38 @@ def test_hybrid_head_trains_and_checkpoints(tmp_path):
     assert set(np.unique(np.asarray(action[:, -1]))) <= {-1.0, 1.0}  # the deterministic gate
     trained, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))
     np.testing.assert_allclose(np.asarray(trained), np.asarray(action), atol=1e-6)
+
+
+def _ship_agent_script():
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    path = os.path.join(root, "scripts", "ship_agent.py")
+    spec = importlib.util.spec_from_file_location("ship_agent", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_shipped_agent_tells_its_checkpoint_from_a_swapped_one(standard_run, tmp_path):
+    from hrp4_mjx.harness import evaluate
+
+    ship = _ship_agent_script()
+    shipped = str(tmp_path / "agent")
+    ship.copy_run(standard_run[0], shipped)
+    obs = np.random.default_rng(0).normal(size=(16, 27)).astype(np.float32)
+    ship.write_reference(shipped, obs)
+    same = evaluate.reference_action_error(shipped)
+    assert same["action"] < 1e-5 and same["p_act"] == 0.0, same
+    assert same["max_abs_reference_action"] > 1e-2  # not a fingerprint of zeros
+    # another checkpoint of the same network in its place: the fingerprint no longer holds
+    other = str(tmp_path / "other")
+    training.train(_cfg("approach3", 200, seed=1), other, progress=False)
+    shutil.rmtree(os.path.join(shipped, "checkpoints"))
+    shutil.copytree(os.path.join(other, "checkpoints"), os.path.join(shipped, "checkpoints"))
+    swapped = evaluate.reference_action_error(shipped)
+    assert swapped["action"] > 1e-3, swapped
+    os.remove(os.path.join(shipped, evaluate.REFERENCE_ACTIONS))
+    with pytest.raises(FileNotFoundError, match="ship_agent"):
+        evaluate.reference_action_error(shipped)
 
 
 def test_bad_config_fails_before_compiling():

@@ -97,6 +97,40 @@ def load_agent(run_dir: str, deterministic: bool = True) -> Agent:
     return Agent(name=name, env_cfg=env_cfg, act=act, gate_prob=gate_prob)
 
 
+REFERENCE_ACTIONS = "reference_actions.npz"  # a shipped agent's fingerprint (scripts/ship_agent.py)
+
+
+def deterministic_actions(agent: Agent, obs) -> tuple[np.ndarray, np.ndarray]:
+    """(actions (B, m), p_act (B,)) of an agent loaded with deterministic=True on a batch of
+    observations; p_act is zero for a policy without a gate."""
+    obs = jnp.asarray(obs, jnp.float32)
+    action = np.asarray(jax.jit(agent.act)(obs, jax.random.PRNGKey(0)))
+    p_act = (np.asarray(jax.jit(agent.gate_prob)(obs)) if agent.gate_prob is not None
+             else np.zeros(len(obs), np.float32))
+    return action, p_act
+
+
+def reference_action_error(agent_dir: str) -> dict:
+    """How far the agent in `agent_dir` is from the one that was shipped there: its
+    deterministic actions (and a hybrid's p(act)) on the observations stored beside it in
+    REFERENCE_ACTIONS, against the stored ones. Returns the max |difference| of each, and
+    the largest stored action (a fingerprint of zeros would not tell checkpoints apart)."""
+    import os
+
+    path = os.path.join(agent_dir, REFERENCE_ACTIONS)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{agent_dir!r} has no {REFERENCE_ACTIONS}: "
+                                "ship it with scripts/ship_agent.py")
+    ref = np.load(path)
+    action, p_act = deterministic_actions(load_agent(agent_dir, deterministic=True), ref["obs"])
+    largest = float(np.abs(ref["action"]).max())
+    if action.shape != ref["action"].shape:  # another action layout: another agent
+        return {"action": math.inf, "p_act": math.inf, "max_abs_reference_action": largest}
+    return {"action": float(np.abs(action - ref["action"]).max()),
+            "p_act": float(np.abs(p_act - ref["p_act"]).max()),
+            "max_abs_reference_action": largest}
+
+
 def scenario_env_config(agent: Agent, scenario: str, **overrides) -> EnvConfig:
     """The agent's own env config (action layout, observation) under a scenario."""
     if scenario not in SCENARIOS:
