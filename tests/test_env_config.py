@@ -156,3 +156,14 @@ def test_presets_and_scenarios_stay_flat():
     for overrides in (*ec.APPROACHES.values(), *SCENARIOS.values()):
         assert set(overrides) <= set(FIELD_SECTION)
     assert scenario_config("sim5_pushes", "hybrid").action == ActionConfig(gate=True, anti_collision=True)
+
+
+def test_action_layout_orders_the_optional_entries():
+    from hrp4_mjx.rl.env import FootstepEnv, action_layout, timing_entry
+
+    every = make_env_config("hybrid", learn_xi=True, step_timing_bound=15)
+    assert action_layout(every) == {"dx": 0, "dy": 1, "dtheta": 2, "xi": 3, "timing": 4, "gate": 5}
+    assert timing_entry(every) == 4 and FootstepEnv.sizes_only(every)["action_size"] == 6
+    assert action_layout(make_env_config("approach3_timing"))["timing"] == 3
+    plain = make_env_config("approach3")
+    assert timing_entry(plain) is None and FootstepEnv.sizes_only(plain)["action_size"] == 3

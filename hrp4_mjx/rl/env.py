@@ -237,24 +237,31 @@ class Action:
     timing: jax.Array
 
 
+def action_layout(cfg: EnvConfig) -> dict[str, int]:
+    """Index of every entry of the action: dx, dy, dtheta, then xi (a learned xi), timing (a
+    step-timing action) and gate (the hybrid's), where the config has them, in that order."""
+    ac = cfg.action
+    names = (["dx", "dy", "dtheta"] + ["xi"] * bool(ac.learn_xi) + ["timing"] * bool(ac.step_timing_bound > 0)
+             + ["gate"] * bool(ac.gate))
+    return {name: i for i, name in enumerate(names)}
+
+
 def timing_entry(cfg: EnvConfig) -> int | None:
-    """Index of the step-timing entry in the action ([dx, dy, dtheta] [+xi] [+timing]
-    [+gate]), None without a timing action."""
-    return 3 + int(cfg.action.learn_xi) if cfg.action.step_timing_bound else None
+    """Index of the step-timing entry in the action, None without a timing action."""
+    return action_layout(cfg).get("timing")
 
 
 def decode_action(cfg: EnvConfig, action, residual_flag) -> Action:
     """Action (3,) [+xi] [+timing] [+gate] in [-1, 1] -> Action; with cfg.residual.residual_gate (evaluation)
     the displacement acts only while the observer flags a disturbance."""
-    ac = cfg.action
+    ac, layout = cfg.action, action_layout(cfg)
     delta = action[:3] * ac.action_bound
-    xi = displacement.map_xi(action[3], cfg) if ac.learn_xi else jnp.asarray(ac.xi, jnp.float32)
-    gate = (action[-1] > 0.0).astype(jnp.float32) if ac.gate else jnp.ones(())
+    xi = displacement.map_xi(action[layout["xi"]], cfg) if "xi" in layout else jnp.asarray(ac.xi, jnp.float32)
+    gate = (action[layout["gate"]] > 0.0).astype(jnp.float32) if "gate" in layout else jnp.ones(())
     if cfg.residual.residual_gate:
         gate = gate * residual_flag.astype(jnp.float32)
     applied = jnp.clip(delta, -ac.action_bound, ac.action_bound) * gate
-    t = timing_entry(cfg)
-    timing = jnp.clip(action[t], -1.0, 1.0) if t is not None else jnp.zeros(())
+    timing = jnp.clip(action[layout["timing"]], -1.0, 1.0) if "timing" in layout else jnp.zeros(())
     return Action(delta=delta, xi=xi, gate=gate, applied=applied, timing=timing)
 
 
@@ -596,9 +603,7 @@ class FootstepEnv(Env):
     @staticmethod
     def sizes_only(cfg: EnvConfig) -> dict:
         """observation_size / action_size of an env with this config, without building it."""
-        return {"observation_size": observation_layout(cfg).size,
-                "action_size": 3 + int(cfg.action.learn_xi) + int(cfg.action.step_timing_bound > 0)
-                + int(cfg.action.gate)}
+        return {"observation_size": observation_layout(cfg).size, "action_size": len(action_layout(cfg))}
 
     @property
     def single_obs_size(self) -> int:
