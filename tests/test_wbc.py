@@ -322,7 +322,11 @@ def test_vmap_equals_single_calls(problem_sets, solutions32):
     for i in range(8):
         sol = single(_to_problem(_take(ps, i), jnp.float32))
         np.testing.assert_allclose(np.asarray(sol.tau), solutions32["walk"].tau[i], atol=1e-3)
-        np.testing.assert_allclose(np.asarray(sol.wrench), solutions32["walk"].wrench[i], atol=1e-3)
+        # the same float32 solve, batched or not, differs by reduction order only; the
+        # interior-point Newton systems amplify that to ~1e-5 of a normal force of a few
+        # hundred N (measured 1.5e-3 N on 257 N), so the wrench bound is relative as well
+        np.testing.assert_allclose(np.asarray(sol.wrench), solutions32["walk"].wrench[i],
+                                   atol=1e-3, rtol=1e-5)
         assert bool(sol.ok) == bool(solutions32["walk"].ok[i])
 
 
