@@ -353,6 +353,30 @@ def test_forced_slope_at_reset():
                                   [0.0, 0.0])
 
 
+def test_slope_box_draws_signed_slopes_in_the_box_whatever_the_level():
+    """slope_box replaces the level's magnitudes and random signs with one signed box;
+    without it the draw is the curriculum's (magnitudes in slope_range, both signs)."""
+    from hrp4_mjx.rl.curriculum import slope_range
+    from hrp4_mjx.rl.env import make_env_spec, sample_episode
+
+    keys = jax.random.split(jax.random.PRNGKey(3), 64)
+    draw = lambda spec, level: np.asarray(jax.vmap(lambda k: sample_episode(spec, k, level)[3])(keys))
+    box = (0.045, 0.07, -0.024, -0.014)
+    for level in (0, 50):
+        spec = make_env_spec(make_env_config("approach3", slope_box=box, start_level=level))
+        slopes = draw(spec, level)
+        assert np.all((slopes[:, 0] >= box[0]) & (slopes[:, 0] <= box[1])), slopes
+        assert np.all((slopes[:, 1] >= box[2]) & (slopes[:, 1] <= box[3])), slopes
+        assert np.ptp(slopes[:, 0]) > 0.5 * (box[1] - box[0])  # spread over the box, not one value
+    spec = make_env_spec(make_env_config("approach3"))
+    slopes = draw(spec, 50)
+    lo, hi = (float(v) for v in slope_range(50, spec.cfg))
+    assert np.all((np.abs(slopes) >= lo - 1e-7) & (np.abs(slopes) <= hi + 1e-7))
+    assert np.any(slopes < 0) and np.any(slopes > 0)
+    with pytest.raises(ValueError, match=r"slope_box = \(0.07, 0.045, 0, 0\): needs x_lo <= x_hi"):
+        make_env_config(slope_box=(0.07, 0.045, 0, 0))
+
+
 def test_step_timing_action_layout_decoding_and_bound():
     """The timing entry sits after xi and before the gate; it is clipped to [-1, 1]; a
     bound that would leave a swing no tick is refused, naming the value."""

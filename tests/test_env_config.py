@@ -33,7 +33,7 @@ def test_field_names_are_unique_across_sub_configs():
     assert not set(names) & set(SECTIONS)  # a flat key never names a sub-config
     assert tuple(FIELD_SECTION) == tuple(names)
     assert {f.name for f in dataclasses.fields(EnvConfig)} == set(TOP_LEVEL) | set(SECTIONS)
-    assert len(names) == 71  # the flat EnvConfig's fields, all kept (70 + step_timing_bound)
+    assert len(names) == 72  # the flat EnvConfig's fields, all kept (70 + step_timing_bound, slope_box)
 
 
 def test_layout_of_the_sub_configs():
@@ -130,9 +130,10 @@ def test_every_bool_field_is_checked():
 
 def test_config_json_nested_and_flat_give_the_same_config():
     cfg = make_env_config("approach4_L", frame_stack=3, start_level=4, training_plans=("spot", "forward"),
-                          fixed_slope_x=0.01, fixed_slope_y=-0.02)
+                          fixed_slope_x=0.01, fixed_slope_y=-0.02, slope_box=(0.04, 0.07, -0.02, 0.01))
     nested = json.loads(json.dumps(dataclasses.asdict(cfg)))  # what train() writes
     assert nested["action"]["xi"] == 0.9 and nested["levels"]["training_plans"] == ["spot", "forward"]
+    assert nested["disturbance"]["slope_box"] == [0.04, 0.07, -0.02, 0.01]
     flat = json.loads(json.dumps(cfg.flat()))  # a run folder written before the sub-configs
     assert "xi" in flat and "action" not in flat
     assert env_config_from_dict(nested) == cfg == env_config_from_dict(flat)

@@ -184,6 +184,10 @@ def sample_episode(spec: EnvSpec, key, level, slope=None):
     mag = jax.random.uniform(k_tx, (2,), minval=lo, maxval=hi)
     sign = jnp.where(jax.random.bernoulli(k_ty, 0.5, (2,)), 1.0, -1.0)
     sampled = mag * sign
+    box = cfg.disturbance.slope_box
+    if box and cfg.disturbance.disturbances:  # one scenario's family, signed, level-free
+        sampled = jax.random.uniform(k_tx, (2,), minval=jnp.array([box[0], box[2]], jnp.float32),
+                                     maxval=jnp.array([box[1], box[3]], jnp.float32))
     if cfg.evaluation.fixed_slope_x is not None:
         sampled = jnp.array([cfg.evaluation.fixed_slope_x, cfg.evaluation.fixed_slope_y], jnp.float32)
     if slope is not None:

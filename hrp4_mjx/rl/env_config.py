@@ -175,12 +175,25 @@ class DisturbanceConfig:
     push_offset_max: float = 0.05
     slope_min: float = 0.06  # rad x level x 0.01 (seed code)
     slope_max: float = 0.12
+    # () : the slope's magnitude per axis from the level's range, each sign random. Else
+    # (x_lo, x_hi, y_lo, y_hi), rad, signed: every episode's tilt uniform in that box
+    # whatever the level, to train on one scenario's family (e.g. around Sim 3's slope)
+    slope_box: tuple = ()
 
     def __post_init__(self):
         validate(self, _DISTURBANCE_RULES)
         for lo, hi in (("push_force_min", "push_force_max"), ("push_offset_min", "push_offset_max"),
                        ("slope_min", "slope_max")):
             _ordered(self, lo, hi)
+        box = self.slope_box
+        if box != ():
+            angles = isinstance(box, tuple) and len(box) == 4 and all(
+                v is not None and _slope_angle(v) is None for v in box)
+            if not angles:
+                fail(self, "slope_box", "must be () or (x_lo, x_hi, y_lo, y_hi): 4 finite angles "
+                                        "within (-0.5, 0.5) rad")
+            if box[0] > box[1] or box[2] > box[3]:
+                fail(self, "slope_box", "needs x_lo <= x_hi and y_lo <= y_hi")
 
 
 _DISTURBANCE_RULES = {
