@@ -6,7 +6,7 @@
 #   1. `eval bench` (the control tick vs batch size, raw mjx.step beside it) on the idle card,
 #      then, for BENCH_BASE_S > 0 s, the same at BENCH_BASE_ENVS with BENCH_BASE_FLAGS (the
 #      solver before a change, as the baseline on the same card);
-#   2. `eval bench-env` (RL environment agent steps/s), so that every benchmark is done
+#   2. `eval bench-env` (RL environment agent steps/s at BENCH_ENV_ENVS), so that every benchmark is done
 #      before the long stage;
 #   3. scripts/gpu_train_chain.sh: the PRESETS trained side by side for TRAIN_S s (a run
 #      folder under $IN is continued with --resume), then every agent and the nominal
@@ -19,6 +19,7 @@ BENCH_ENVS=${BENCH_ENVS:-4096,16384}
 TRAIN_S=${TRAIN_S:-680}
 CHAIN_S=${CHAIN_S:-1000}
 BENCH_ENV_S=${BENCH_ENV_S:-120}
+BENCH_ENV_ENVS=${BENCH_ENV_ENVS:-4096}
 BENCH_BASE_S=${BENCH_BASE_S:-0}
 BENCH_BASE_ENVS=${BENCH_BASE_ENVS:-16384}
 BENCH_BASE_FLAGS=${BENCH_BASE_FLAGS:---mpc-admm-coords input}
@@ -34,7 +35,7 @@ if [ "$BENCH_BASE_S" -gt 0 ]; then
     --out "$S/bench_baseline" > "$S/bench_baseline.log" 2>&1
 fi
 stage bench-env
-timeout "$BENCH_ENV_S" python3 -m eval bench-env --num-envs 4096 --agent-steps 50 --out "$S/bench_env" \
+timeout "$BENCH_ENV_S" python3 -m eval bench-env --num-envs "$BENCH_ENV_ENVS" --agent-steps 50 --out "$S/bench_env" \
   > "$S/bench_env.log" 2>&1
 if [ "$CHAIN_S" -gt 0 ]; then  # CHAIN_S=0: the benchmarks only
   stage train
