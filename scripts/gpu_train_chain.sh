@@ -6,7 +6,9 @@
 # left of the DEADLINE. Results: $OUT/runs.tgz (run folders: config, checkpoints,
 # metrics), $OUT/evals.tgz, $OUT/logs.tgz. Unpack with `tar -xzf runs.tgz -C .gpu_in`.
 # Usage: scripts/gpu_train_chain.sh [budget_s] [deadline_s]
-# Env: PRESETS (default "approach3 hybrid"), IN (default .gpu_in/runs), NUM_ENVS (4096),
+# Env: PRESETS (default "approach3 hybrid"; an entry "label=preset" names its run folder
+#   label, so one preset can train twice), RUN_SETS_<label> ("key=value ..." passed to that
+#   run only, after the profile's), IN (default .gpu_in/runs), NUM_ENVS (4096),
 #   PROFILE (a file of key=value lines passed to every training as --set; default
 #   scripts/train_profile_sim3.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256),
 #   EVAL_NOMINAL (1: the nominal controller is evaluated on the same scenarios beside the
@@ -34,14 +36,20 @@ while read -r kv; do
 done < "$PROFILE"
 # hard cap: the budget is checked at checkpoint intervals, so a run may overrun it by one
 LIMIT=$((BUDGET + 60))
-for name in $PRESETS; do
+RUNS=()
+for item in $PRESETS; do
+  name=${item%%=*}; preset=${item#*=}  # "label=preset", or a preset that is its own label
+  RUNS+=("$name")
+  EXTRA=()  # RUN_SETS_<label>: "key=value ..." for this run only, after the profile's
+  extra_var="RUN_SETS_$name"
+  for kv in ${!extra_var:-}; do EXTRA+=(--set "$kv"); done
   RESUME=()
   if [ -d "$IN/$name/checkpoints" ]; then
     cp -r "$IN/$name" "$W/runs/$name" && RESUME=(--resume)
   fi
-  launch "train_$name" python3 -m train --preset "$name" \
+  launch "train_$name" python3 -m train --preset "$preset" \
     --out "$W/runs/$name" --num-envs "$NUM_ENVS" --timesteps 200000000 \
-    --set "max_train_s=$BUDGET" "${SETS[@]}" ${RESUME[@]+"${RESUME[@]}"}
+    --set "max_train_s=$BUDGET" "${SETS[@]}" ${EXTRA[@]+"${EXTRA[@]}"} ${RESUME[@]+"${RESUME[@]}"}
 done
 wait "${PIDS[@]}"
 echo "training done after $(( $(date +%s) - T0 )) s"
@@ -51,7 +59,7 @@ PIDS=()
 T=$(left)
 if [ -n "$EVAL_SCENARIOS" ] && [ "$T" -gt 60 ]; then
   LIMIT=$T
-  for name in $PRESETS; do
+  for name in "${RUNS[@]}"; do
     for s in $EVAL_SCENARIOS; do
       launch "eval_${s}_$name" python3 -m eval scenario --checkpoint "$W/runs/$name" --scenario "$s" \
         --episodes "$EVAL_EPISODES" --out "$W/evals/${s}_$name"

@@ -220,6 +220,14 @@ def test_zero_action_layer_starts_at_the_nominal_plan(gated):
         np.testing.assert_allclose(np.asarray(dist.gate_prob(out)), 0.5)
     scale = dist.create_dist(out).scale
     np.testing.assert_allclose(np.asarray(scale), np.log(2.0) + 0.001, rtol=1e-6)
+    # exploration_std_scale scales that std, and only the std: the mode is unchanged
+    narrow = training.network_factory(cfg, zero_action_layer=True, exploration_std_scale=0.3)(
+        27, N + 1 if gated else N)
+    np.testing.assert_allclose(np.asarray(narrow.parametric_action_distribution.create_dist(out).scale),
+                               0.3 * (np.log(2.0) + 0.001), rtol=1e-6)
+    a_narrow, _ = ppo_networks.make_inference_fn(narrow)((None, pp, None), deterministic=True)(
+        obs, jax.random.PRNGKey(4))
+    np.testing.assert_array_equal(np.asarray(a_narrow), np.asarray(a))
     # the default stays the report's random init
     default = training.network_factory(cfg)(27, N + 1 if gated else N).policy_network
     assert np.any(np.asarray(default.init(jax.random.PRNGKey(0))["params"]["hidden_2"]["kernel"]))

@@ -318,12 +318,14 @@ def make_standard_ppo_networks(
     value_network_kernel_init_fn: Callable[..., Any] = jax.nn.initializers.lecun_uniform,
     value_network_kernel_init_kwargs: Mapping[str, Any] | None = None,
     zero_action_layer: bool = False,
+    var_scale: float = 1.0,
 ) -> ppo_networks.PPONetworks:
     """brax's make_ppo_networks (tanh_normal) with the report's architecture: policy and
     value MLPs 2x64 tanh, no bias on the policy's action layer (value net: brax's, biased).
-    Policy output (B, 2 * action_size) = [loc, scale_raw]; value output (B,)."""
+    Policy output (B, 2 * action_size) = [loc, scale_raw]; value output (B,). var_scale
+    multiplies the Gaussian's std (brax's NormalTanhDistribution's)."""
     return _make_networks(
-        distribution.NormalTanhDistribution(event_size=action_size, min_std=min_std),
+        distribution.NormalTanhDistribution(event_size=action_size, min_std=min_std, var_scale=var_scale),
         observation_size,
         preprocess_observations_fn,
         policy_hidden_layer_sizes,
@@ -356,13 +358,14 @@ def make_hybrid_ppo_networks(
     value_network_kernel_init_fn: Callable[..., Any] = jax.nn.initializers.lecun_uniform,
     value_network_kernel_init_kwargs: Mapping[str, Any] | None = None,
     zero_action_layer: bool = False,
+    var_scale: float = 1.0,
 ) -> ppo_networks.PPONetworks:
     """PPO networks with the HybridGaussianBernoulli distribution. action_size = n + 1 (the
     env's, gate last). Policy output (B, 2n + 1) = [loc, scale_raw, gate_logit] from one
     bias-free action layer (set action_layer_bias=True to give the gate a learnable base
-    rate); value output (B,)."""
+    rate); value output (B,). var_scale multiplies the Gaussian's std."""
     return _make_networks(
-        HybridGaussianBernoulli(event_size=action_size, min_std=min_std),
+        HybridGaussianBernoulli(event_size=action_size, min_std=min_std, var_scale=var_scale),
         observation_size,
         preprocess_observations_fn,
         policy_hidden_layer_sizes,

@@ -82,6 +82,10 @@ class TrainConfig:
     # controller (deterministic action 0, hybrid gate closed); False = the report's random
     # init. See policy.PolicyMLP.
     zero_action_layer: bool = False
+    # the policy's Gaussian std is (softplus(scale_raw) + min_std) x this, all through
+    # training (the deterministic action, loc, is unaffected): below 1 the untrained policy
+    # explores less around the nominal plan (with zero_action_layer its std is 0.69 x this)
+    exploration_std_scale: float = 1.0
     num_evals: int = 10  # also the checkpoint interval
     # brax's evaluator (num_eval_envs episodes from start_level, deterministic policy) at
     # step 0 and after every interval: metrics.csv's eval/* columns and summary.json's
@@ -139,7 +143,8 @@ _TRAIN_RULES = {
     "preset": one_of(PRESETS),
     **{name: optional(int_at_least(1), "the device's default")
        for name in ("num_envs", "num_timesteps", "num_minibatches", "batch_size", "num_eval_envs")},
-    **{name: positive for name in ("learning_rate", "clipping_epsilon", "reward_scaling")},
+    **{name: positive for name in ("learning_rate", "clipping_epsilon", "reward_scaling",
+                                   "exploration_std_scale")},
     **{name: half_open_unit for name in ("discounting", "gae_lambda")},
     "entropy_cost": non_negative,
     "training_metrics_steps": optional(int_at_least(1), "every PPO step"),
@@ -149,16 +154,17 @@ _TRAIN_RULES = {
 }
 
 
-def network_factory(env_cfg: EnvConfig, zero_action_layer: bool = False):
+def network_factory(env_cfg: EnvConfig, zero_action_layer: bool = False, exploration_std_scale: float = 1.0):
     """The report's networks: policy and value MLPs 2x64 tanh, no bias on the action layer;
     the hybrid Gaussian-Bernoulli head when the env has the gate. zero_action_layer only
-    changes the initialisation (a restored checkpoint's parameters replace it)."""
+    changes the initialisation (a restored checkpoint's parameters replace it);
+    exploration_std_scale scales the Gaussian's std (TrainConfig's)."""
     import functools
 
     from hrp4_mjx.rl import policy
 
     make = policy.make_hybrid_ppo_networks if env_cfg.action.gate else policy.make_standard_ppo_networks
-    return functools.partial(make, zero_action_layer=True) if zero_action_layer else make
+    return functools.partial(make, zero_action_layer=zero_action_layer, var_scale=exploration_std_scale)
 
 
 def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
@@ -415,7 +421,7 @@ def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, sa
         num_evals=cfg.num_evals,
         run_evals=cfg.run_evals,
         seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
-        network_factory=network_factory(env_cfg, cfg.zero_action_layer),
+        network_factory=network_factory(env_cfg, cfg.zero_action_layer, cfg.exploration_std_scale),
         restore_checkpoint_path=restore,
         progress_fn=logger,
         policy_params_fn=save_params,
@@ -464,8 +470,10 @@ def load_networks(run_dir: str):
     env = FootstepEnv.sizes_only(env_cfg)
     preprocess = running_statistics.normalize if saved["train"]["normalize_observations"] else (
         lambda x, y: x)
-    networks = network_factory(env_cfg)(env["observation_size"], env["action_size"],
-                                        preprocess_observations_fn=preprocess)
+    # the std scale matters to sampled actions only; run folders before it had 1
+    std_scale = saved["train"].get("exploration_std_scale", 1.0)
+    networks = network_factory(env_cfg, exploration_std_scale=std_scale)(
+        env["observation_size"], env["action_size"], preprocess_observations_fn=preprocess)
     params = brax_checkpoint.load(found[0])
     return env_cfg, networks, params, found[1]
 
