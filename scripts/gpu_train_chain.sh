@@ -10,7 +10,7 @@
 #   label, so one preset can train twice), RUN_SETS_<label> ("key=value ..." passed to that
 #   run only, after the profile's), IN (default .gpu_in/runs), NUM_ENVS (4096),
 #   PROFILE (a file of key=value lines passed to every training as --set; default
-#   scripts/train_profile_sim3.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256),
+#   scripts/train_profile_sim3_family.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256),
 #   EVAL_NOMINAL (1: the nominal controller is evaluated on the same scenarios beside the
 #   agents, on the same card; default 0).
 set -u
@@ -19,7 +19,7 @@ DEADLINE=${2:-560}
 PRESETS=${PRESETS:-approach3 hybrid}
 IN=${IN:-.gpu_in/runs}
 NUM_ENVS=${NUM_ENVS:-4096}
-PROFILE=${PROFILE:-scripts/train_profile_sim3.txt}
+PROFILE=${PROFILE:-scripts/train_profile_sim3_family.txt}
 EVAL_SCENARIOS=${EVAL_SCENARIOS:-}
 EVAL_EPISODES=${EVAL_EPISODES:-256}
 EVAL_NOMINAL=${EVAL_NOMINAL:-0}
