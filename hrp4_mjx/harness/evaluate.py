@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import time
 from typing import Callable
 
@@ -75,8 +76,6 @@ def nominal_agent(approach: str = "approach3") -> Agent:
 
 def load_agent(run_dir: str, deterministic: bool = True) -> Agent:
     """A trained agent from a run folder (newest checkpoint)."""
-    import os
-
     from brax.training.agents.ppo import networks as ppo_networks
 
     from hrp4_mjx.rl import training
@@ -115,8 +114,6 @@ def reference_action_error(agent_dir: str) -> dict:
     deterministic actions (and a hybrid's p(act)) on the observations stored beside it in
     REFERENCE_ACTIONS, against the stored ones. Returns the max |difference| of each, and
     the largest stored action (a fingerprint of zeros would not tell checkpoints apart)."""
-    import os
-
     path = os.path.join(agent_dir, REFERENCE_ACTIONS)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{agent_dir!r} has no {REFERENCE_ACTIONS}: "

@@ -180,14 +180,14 @@ def sample_episode(spec: EnvSpec, key, level, slope=None):
         plan_index = curriculum.sample_plan_index(k_plan, level, cfg)
     plan = plan_lib.make_plan(spec.pool_vrefs[plan_index], spec.pool_lengths[plan_index],
                               robot.init_left_sole, robot.init_right_sole, ccfg)
-    lo, hi = curriculum.slope_range(level, cfg)
-    mag = jax.random.uniform(k_tx, (2,), minval=lo, maxval=hi)
-    sign = jnp.where(jax.random.bernoulli(k_ty, 0.5, (2,)), 1.0, -1.0)
-    sampled = mag * sign
     box = cfg.disturbance.slope_box
     if box and cfg.disturbance.disturbances:  # one scenario's family, signed, level-free
         sampled = jax.random.uniform(k_tx, (2,), minval=jnp.array([box[0], box[2]], jnp.float32),
                                      maxval=jnp.array([box[1], box[3]], jnp.float32))
+    else:  # the level's magnitude on each axis, its sign random
+        lo, hi = curriculum.slope_range(level, cfg)
+        mag = jax.random.uniform(k_tx, (2,), minval=lo, maxval=hi)
+        sampled = mag * jnp.where(jax.random.bernoulli(k_ty, 0.5, (2,)), 1.0, -1.0)
     if cfg.evaluation.fixed_slope_x is not None:
         sampled = jnp.array([cfg.evaluation.fixed_slope_x, cfg.evaluation.fixed_slope_y], jnp.float32)
     if slope is not None:
