@@ -10,6 +10,8 @@ import pytest
 from hrp4_mjx.harness import evaluate, plots
 from hrp4_mjx.rl.env_config import make_env_config
 from hrp4_mjx.rl.observation import OBS_LAYOUT
+from hrp4_mjx.rl.rewards import REWARD_NAMES
+from hrp4_mjx.rl.terminations import TERMINATIONS
 
 STEPS = 24  # agent steps per episode (2.4 s): short episodes end by max_agent_steps
 
@@ -114,6 +116,24 @@ def test_interventions_and_footstep_deviation(episodes):
     # forward displacement of 0.25 * 0.02 m per step, cumulative on the next footsteps
     assert res["footstep_dev_max"][0] > 0.005
     assert m["footstep_deviation_m"]["max"] <= 0.2 * math.sqrt(2) + 1e-6  # saturation
+
+
+def test_episode_returns_by_hand(episodes):
+    """The return and its terms, against hand values: r_state pays alive_bonus on every
+    agent step of a surviving episode, and on the failing one every step but the last,
+    which is charged terminated_penalty x its worst reason's multiplier; the return is the
+    sum of the terms where no step is floored."""
+    res, m = episodes
+    rc = make_env_config().reward
+    for e in (0, 2):
+        assert res["reward/state"][e] == pytest.approx(rc.alive_bonus * STEPS, rel=1e-6)
+    worst = min(rc.terminated_penalty * getattr(rc, t.penalty_field) for t in TERMINATIONS
+                if res[f"reason/{t.name}"][1] > 0)
+    assert res["reward/state"][1] == pytest.approx(rc.alive_bonus * (res["steps"][1] - 1) + worst, rel=1e-6)
+    terms = sum(res[f"reward/{k}"] for k in REWARD_NAMES if k != "total")
+    np.testing.assert_allclose(res["return"], terms, rtol=1e-5, atol=1e-3)
+    assert m["return_per_episode"]["mean"] == pytest.approx(float(np.mean(res["return"])), rel=1e-6)
+    assert m["return_per_episode"]["state"] == pytest.approx(float(np.mean(res["reward/state"])), rel=1e-6)
 
 
 def test_residual_observer_flags_the_push_and_stays_quiet_otherwise(episodes):

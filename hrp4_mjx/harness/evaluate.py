@@ -14,7 +14,8 @@ cut by `max_agent_steps` is counted apart as `timeouts` (sweeps may shorten epis
 Per episode: success, termination reason, agent steps, pushes received, interventions
 (agent steps whose displacement was applied: gate open, non-zero action), mean CoM-velocity
 tracking error |v_xy - v_ref,xy|, footstep deviation of the executed plan from the
-nominal one (mean and max over the plan's footsteps). The residual observer runs in every
+nominal one (mean and max over the plan's footsteps), the return (the sum of the reward
+PPO is given) and every reward term's sum. The residual observer runs in every
 env: detection delay (ticks from a push's onset to the first flag, missed if no flag
 within `DETECTION_HORIZON_TICKS`) and the flag rate on quiet ticks (no push active or
 within the horizon after one): a false-alarm rate on flat ground, a detection rate on a
@@ -38,6 +39,7 @@ from hrp4_mjx.harness.scenarios import SCENARIOS
 from hrp4_mjx.rl.env import FootstepEnv
 from hrp4_mjx.rl.env_config import EnvConfig, make_env_config
 from hrp4_mjx.rl.env_state import PUSH_BODY_NAMES, ForcedDisturbance
+from hrp4_mjx.rl.rewards import REWARD_NAMES
 from hrp4_mjx.rl.terminations import REASONS
 
 DETECTION_HORIZON_TICKS = 100  # 1 s: a push not flagged by then counts as missed
@@ -264,6 +266,10 @@ def _episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, 
         acc["steps_since_push"] = jnp.where(new.metrics["pushes"] > 0, 1.0, since + 1.0)
         acc["interventions"] = acc["interventions"] + live * m["intervened"]
         acc["com_vel_error_sum"] = acc["com_vel_error_sum"] + live * m["com_vel_error"]
+        # the episode's return as PPO sees it (the floored total) and each term's sum
+        acc["return"] = acc["return"] + live * new.reward
+        for k in REWARD_NAMES:
+            acc[f"reward/{k}"] = acc[f"reward/{k}"] + live * m[f"reward/{k}"]
         acc["success"] = acc["success"] + (ended & ~terminated)
         acc["timeout"] = acc["timeout"] + (ended & ~terminated & (m["plan_completed"] <= 0))
         for r in REASONS:
@@ -333,7 +339,8 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
     z = jnp.zeros((episodes,))
     acc = dict(steps=z, interventions=z, com_vel_error_sum=z, success=z, timeout=z,
                p_act_after_push_sum=z, p_act_after_push_n=z, p_act_quiet_sum=z, p_act_quiet_n=z,
-               steps_since_push=jnp.full((episodes,), 1e9), **{f"reason/{r}": z for r in REASONS})
+               steps_since_push=jnp.full((episodes,), 1e9), **{f"reason/{r}": z for r in REASONS},
+               **{"return": z}, **{f"reward/{k}": z for k in REWARD_NAMES})
     det = jax.vmap(lambda _: _init_detect())(z)
     finished = jnp.zeros((episodes,), bool)
 
@@ -402,6 +409,10 @@ def summarize(res: dict) -> dict:
         "intervention_fraction": float(np.sum(res["interventions"]) / np.sum(steps)),
         "pushes_per_episode": float(np.mean(det["pushes"])),
         "agent_steps_per_episode": float(np.mean(res["steps"])),
+        # the undiscounted episode return (the reward PPO is given) and each term's share
+        "return_per_episode": {"mean": float(np.mean(res["return"])),
+                               **{k: float(np.mean(res[f"reward/{k}"]))
+                                  for k in REWARD_NAMES if k != "total"}},
         "residual_observer": {
             "pushes_detected": pushes_detected, "pushes_missed": pushes_missed,
             "mean_detection_delay_ticks": (float(det["delay_sum"].sum()) / pushes_detected
