@@ -133,7 +133,26 @@ def test_episode_returns_by_hand(episodes):
     terms = sum(res[f"reward/{k}"] for k in REWARD_NAMES if k != "total")
     np.testing.assert_allclose(res["return"], terms, rtol=1e-5, atol=1e-3)
     assert m["return_per_episode"]["mean"] == pytest.approx(float(np.mean(res["return"])), rel=1e-6)
+    assert m["swing_change_ticks"] == {"mean": 0.0, "max": 0.0}  # no timing action
     assert m["return_per_episode"]["state"] == pytest.approx(float(np.mean(res["reward/state"])), rel=1e-6)
+
+
+def test_swing_changes_of_a_timing_action():
+    """A constant step-timing entry of +1 lengthens every swing it can reach by exactly
+    the bound (15 ticks), and nothing else; without a timing action nothing changes."""
+    base = evaluate.nominal_agent("approach3_timing")
+    bound = base.env_cfg.action.step_timing_bound
+
+    def act(obs, key):
+        return jnp.zeros(obs.shape[:-1] + (4,)).at[..., 3].set(1.0)
+    agent = evaluate.Agent(name="slow", env_cfg=base.env_cfg, act=act)
+    cfg = evaluate.agent_env_config(agent, eval_plan="straight", disturbances=False, max_agent_steps=24)
+    res = evaluate.run_episodes(cfg, agent, 1, seed=0, record=1, chunk=12)
+    assert res["swing_change_ticks_max"][0] == bound
+    # by hand: the straight plan's initial double support lasts 140 ticks, then 40 + 30 per
+    # step, lengthened to 55 + 30; in 240 ticks steps 1 and 2 begin (ticks 140, 225) and
+    # step 3 is the next not begun: 3 swings changed by the bound, over the plan's steps
+    assert res["swing_change_ticks_mean"][0] * res["num_steps"][0] == pytest.approx(3 * bound, rel=1e-6)
 
 
 def test_residual_observer_flags_the_push_and_stays_quiet_otherwise(episodes):

@@ -14,7 +14,8 @@ cut by `max_agent_steps` is counted apart as `timeouts` (sweeps may shorten epis
 Per episode: success, termination reason, agent steps, pushes received, interventions
 (agent steps whose displacement was applied: gate open, non-zero action), mean CoM-velocity
 tracking error |v_xy - v_ref,xy|, footstep deviation of the executed plan from the
-nominal one (mean and max over the plan's footsteps), the return (the sum of the reward
+nominal one (mean and max over the plan's footsteps), each swing's change of length
+from the nominal (the step-timing action; mean and max), the return (the sum of the reward
 PPO is given) and every reward term's sum. The residual observer runs in every
 env: detection delay (ticks from a push's onset to the first flag, missed if no flag
 within `DETECTION_HORIZON_TICKS`) and the flag rate on quiet ticks (no push active or
@@ -366,6 +367,11 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
     out["footstep_dev_max"] = np.asarray(jnp.max(jnp.where(real, dev, 0.0), axis=1))
     out["footstep_dev_mean"] = np.asarray(jnp.sum(jnp.where(real, dev, 0.0), axis=1)
                                           / jnp.maximum(plan.num_steps, 1))
+    # the step-timing action's effect: each swing's change from its nominal length, ticks
+    retimed = jnp.abs(plan.ss_ticks - nominal.ss_ticks).astype(jnp.float32)  # (E, S)
+    out["swing_change_ticks_max"] = np.asarray(jnp.max(jnp.where(real, retimed, 0.0), axis=1))
+    out["swing_change_ticks_mean"] = np.asarray(jnp.sum(jnp.where(real, retimed, 0.0), axis=1)
+                                                / jnp.maximum(plan.num_steps, 1))
     out["detect"] = {k: np.asarray(v) for k, v in det.items()}
     out["trace"] = {k: np.concatenate([t[k] for t in traces], axis=0).swapaxes(0, 1)
                     for k in traces[0]}  # (record, steps, ...)
@@ -404,6 +410,9 @@ def summarize(res: dict) -> dict:
         "footstep_deviation_m": {"mean": float(np.mean(res["footstep_dev_mean"])),
                                  "max": float(np.max(res["footstep_dev_max"]))},
         "com_velocity_error_mps": {"mean": float(np.mean(res["com_vel_error_sum"] / steps))},
+        # |single support - its nominal length| over the plan's steps (0 without a timing action)
+        "swing_change_ticks": {"mean": float(np.mean(res["swing_change_ticks_mean"])),
+                               "max": float(np.max(res["swing_change_ticks_max"]))},
         "gate_p_act": _gate_stats(res),
         "interventions_per_episode": float(np.mean(res["interventions"])),
         "intervention_fraction": float(np.sum(res["interventions"]) / np.sum(steps)),
