@@ -10,7 +10,6 @@ Usage: python scripts/feet_separation.py SCENARIO EPISODES LAST_STEPS OUT.json
 from __future__ import annotations
 
 import json
-import os
 import sys
 
 import mujoco
@@ -18,16 +17,14 @@ import numpy as np
 
 from hrp4_mjx.harness import evaluate
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
 
 def main(scenario: str, episodes: str, last: str, out: str) -> None:
     episodes, last = int(episodes), int(last)
     _, res = evaluate.run_scenario(evaluate.nominal_agent(), scenario, episodes, seed=0, record=episodes)
     tr = res["trace"]
-    model = mujoco.MjModel.from_xml_path(os.path.join(ROOT, "mjcf", "scene.xml"))
-    data = mujoco.MjData(model)
-    left, right = model.site("l_sole").id, model.site("r_sole").id
+    robot = res["env"].ctrl.robot  # the model the episodes ran on
+    model, data = robot.mj_model, mujoco.MjData(robot.mj_model)
+    left, right = robot.left_sole_site, robot.right_sole_site
     rows = []
     for e in range(episodes):
         n = int(tr["live"][e].sum())

@@ -21,9 +21,6 @@ import numpy as np
 
 from hrp4_mjx.harness import evaluate, oracle
 from hrp4_mjx.rl.env_config import ActionConfig
-from hrp4_mjx.rl.rewards import REWARD_NAMES
-
-TERMS = tuple(k for k in REWARD_NAMES if k != "total")
 
 
 def replay(folder: str) -> list[dict]:
@@ -45,7 +42,7 @@ def replay(folder: str) -> list[dict]:
         for name, res in runs.items():
             row[name] = {"success": bool(res["success"][e] > 0), "agent_steps": int(res["steps"][e]),
                          "return": float(res["return"][e]),
-                         "terms": {k: float(res[f"reward/{k}"][e]) for k in TERMS}}
+                         "terms": {k: float(res[f"reward/{k}"][e]) for k in evaluate.REWARD_TERMS}}
         rows.append(row)
     return rows
 
@@ -67,7 +64,8 @@ def group_means(rows: list[dict]) -> dict:
         for run in ("nominal", "oracle"):
             out[name][run] = {"return": float(np.mean([r[run]["return"] for r in sel])),
                               "agent_steps": float(np.mean([r[run]["agent_steps"] for r in sel])),
-                              **{k: float(np.mean([r[run]["terms"][k] for r in sel])) for k in TERMS}}
+                              **{k: float(np.mean([r[run]["terms"][k] for r in sel]))
+                                 for k in evaluate.REWARD_TERMS}}
     return out
 
 

@@ -10,7 +10,6 @@ import pytest
 from hrp4_mjx.harness import evaluate, plots
 from hrp4_mjx.rl.env_config import make_env_config
 from hrp4_mjx.rl.observation import OBS_LAYOUT
-from hrp4_mjx.rl.rewards import REWARD_NAMES
 from hrp4_mjx.rl.terminations import TERMINATIONS
 
 STEPS = 24  # agent steps per episode (2.4 s): short episodes end by max_agent_steps
@@ -130,7 +129,7 @@ def test_episode_returns_by_hand(episodes):
     worst = min(rc.terminated_penalty * getattr(rc, t.penalty_field) for t in TERMINATIONS
                 if res[f"reason/{t.name}"][1] > 0)
     assert res["reward/state"][1] == pytest.approx(rc.alive_bonus * (res["steps"][1] - 1) + worst, rel=1e-6)
-    terms = sum(res[f"reward/{k}"] for k in REWARD_NAMES if k != "total")
+    terms = sum(res[f"reward/{k}"] for k in evaluate.REWARD_TERMS)
     np.testing.assert_allclose(res["return"], terms, rtol=1e-5, atol=1e-3)
     assert m["return_per_episode"]["mean"] == pytest.approx(float(np.mean(res["return"])), rel=1e-6)
     assert m["swing_change_ticks"] == {"mean": 0.0, "max": 0.0}  # no timing action

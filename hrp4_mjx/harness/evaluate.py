@@ -50,6 +50,8 @@ DETECTION_HORIZON_TICKS = 100  # 1 s: a push not flagged by then counts as misse
 GATE_AFTER_PUSH = 5
 GATE_QUIET_AFTER = 20
 SLOPE_DIRECTIONS = ("+X", "-X", "+Y", "-Y")
+# the reward's terms, summed per episode beside the return (the floored total PPO is given)
+REWARD_TERMS = tuple(k for k in REWARD_NAMES if k != "total")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -269,7 +271,7 @@ def _episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, 
         acc["com_vel_error_sum"] = acc["com_vel_error_sum"] + live * m["com_vel_error"]
         # the episode's return as PPO sees it (the floored total) and each term's sum
         acc["return"] = acc["return"] + live * new.reward
-        for k in REWARD_NAMES:
+        for k in REWARD_TERMS:
             acc[f"reward/{k}"] = acc[f"reward/{k}"] + live * m[f"reward/{k}"]
         acc["success"] = acc["success"] + (ended & ~terminated)
         acc["timeout"] = acc["timeout"] + (ended & ~terminated & (m["plan_completed"] <= 0))
@@ -341,7 +343,7 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
     acc = dict(steps=z, interventions=z, com_vel_error_sum=z, success=z, timeout=z,
                p_act_after_push_sum=z, p_act_after_push_n=z, p_act_quiet_sum=z, p_act_quiet_n=z,
                steps_since_push=jnp.full((episodes,), 1e9), **{f"reason/{r}": z for r in REASONS},
-               **{"return": z}, **{f"reward/{k}": z for k in REWARD_NAMES})
+               **{"return": z}, **{f"reward/{k}": z for k in REWARD_TERMS})
     det = jax.vmap(lambda _: _init_detect())(z)
     finished = jnp.zeros((episodes,), bool)
 
@@ -360,18 +362,20 @@ def run_episodes(env_cfg: EnvConfig, agent: Agent, episodes: int, seed: int = 0,
     state, finished, acc, det = carry[:4]
     plan = state.pipeline_state.walker.controller.plan
     nominal = state.pipeline_state.nominal_plan
-    dev = jnp.linalg.norm(plan.pose[..., :2] - nominal.pose[..., :2], axis=-1)  # (E, S)
-    real = jnp.arange(dev.shape[1])[None, :] < plan.num_steps[:, None]
+    real = jnp.arange(plan.pose.shape[1])[None, :] < plan.num_steps[:, None]  # (E, S)
+
+    def over_plan(per_step):
+        """(max, mean) per episode of a (E, S) quantity over the plan's real steps."""
+        masked = jnp.where(real, per_step, 0.0)
+        return (np.asarray(jnp.max(masked, axis=1)),
+                np.asarray(jnp.sum(masked, axis=1) / jnp.maximum(plan.num_steps, 1)))
     out = {k: np.asarray(v) for k, v in acc.items()}
     out["finished"] = np.asarray(finished)
-    out["footstep_dev_max"] = np.asarray(jnp.max(jnp.where(real, dev, 0.0), axis=1))
-    out["footstep_dev_mean"] = np.asarray(jnp.sum(jnp.where(real, dev, 0.0), axis=1)
-                                          / jnp.maximum(plan.num_steps, 1))
+    out["footstep_dev_max"], out["footstep_dev_mean"] = over_plan(
+        jnp.linalg.norm(plan.pose[..., :2] - nominal.pose[..., :2], axis=-1))
     # the step-timing action's effect: each swing's change from its nominal length, ticks
-    retimed = jnp.abs(plan.ss_ticks - nominal.ss_ticks).astype(jnp.float32)  # (E, S)
-    out["swing_change_ticks_max"] = np.asarray(jnp.max(jnp.where(real, retimed, 0.0), axis=1))
-    out["swing_change_ticks_mean"] = np.asarray(jnp.sum(jnp.where(real, retimed, 0.0), axis=1)
-                                                / jnp.maximum(plan.num_steps, 1))
+    out["swing_change_ticks_max"], out["swing_change_ticks_mean"] = over_plan(
+        jnp.abs(plan.ss_ticks - nominal.ss_ticks).astype(jnp.float32))
     out["detect"] = {k: np.asarray(v) for k, v in det.items()}
     out["trace"] = {k: np.concatenate([t[k] for t in traces], axis=0).swapaxes(0, 1)
                     for k in traces[0]}  # (record, steps, ...)
@@ -420,8 +424,7 @@ def summarize(res: dict) -> dict:
         "agent_steps_per_episode": float(np.mean(res["steps"])),
         # the undiscounted episode return (the reward PPO is given) and each term's share
         "return_per_episode": {"mean": float(np.mean(res["return"])),
-                               **{k: float(np.mean(res[f"reward/{k}"]))
-                                  for k in REWARD_NAMES if k != "total"}},
+                               **{k: float(np.mean(res[f"reward/{k}"])) for k in REWARD_TERMS}},
         "residual_observer": {
             "pushes_detected": pushes_detected, "pushes_missed": pushes_missed,
             "mean_detection_delay_ticks": (float(det["delay_sum"].sum()) / pushes_detected
