@@ -34,11 +34,15 @@ def test_shipped_agent_reproduces_its_reference_actions(agent_dir):
 
 @pytest.mark.parametrize("agent_dir", AGENTS, ids=[os.path.basename(p) for p in AGENTS])
 def test_shipped_agent_has_its_evaluations(agent_dir):
-    """The figures the docs quote for a shipped agent are stored beside it, and name it."""
+    """The figures the docs quote for a shipped agent are stored beside it, and name it and
+    the checkpoint it ships (evaluate.load_agent names an agent "<folder>@<step>")."""
+    from hrp4_mjx.rl import training
+
+    _, step = training.latest_checkpoint(agent_dir)
     evals = sorted(glob.glob(os.path.join(agent_dir, "eval", "*.json")))
     assert evals, f"{agent_dir}: no eval/*.json"
     for path in evals:
         with open(path) as f:
             m = json.load(f)
-        assert m["agent"].split("@")[0] == os.path.basename(agent_dir), (path, m["agent"])
+        assert m["agent"] == f"{os.path.basename(agent_dir)}@{step}", (path, m["agent"])
         assert 0 <= m["successes"] <= m["episodes"], path
