@@ -377,6 +377,24 @@ def test_slope_box_draws_signed_slopes_in_the_box_whatever_the_level():
         make_env_config(slope_box=(0.07, 0.045, 0, 0))
 
 
+def test_flat_fraction_zeroes_that_share_of_slopes_and_leaves_the_other_draws_alone():
+    """flat_fraction = f: about f of the episodes are flat (both angles exactly zero); every
+    other episode keeps the slope it draws without the knob (same keys, same value)."""
+    from hrp4_mjx.rl.env import make_env_spec, sample_episode
+
+    keys = jax.random.split(jax.random.PRNGKey(5), 512)
+    box = (0.045, 0.07, 0.014, 0.024)
+    draw = lambda spec: np.asarray(jax.vmap(lambda k: sample_episode(spec, k, 30)[3])(keys))
+    base = draw(make_env_spec(make_env_config("approach3", slope_box=box)))
+    mixed = draw(make_env_spec(make_env_config("approach3", slope_box=box, flat_fraction=0.3)))
+    flat = np.all(mixed == 0.0, axis=1)
+    assert 0.22 < flat.mean() < 0.38, flat.mean()  # binomial(512, 0.3): sd 0.02
+    np.testing.assert_array_equal(mixed[~flat], base[~flat])
+    assert not np.any(np.all(base == 0.0, axis=1))  # the box excludes zero: the zeros are the knob's
+    with pytest.raises(ValueError, match=r"flat_fraction = 1.5"):
+        make_env_config(flat_fraction=1.5)
+
+
 def test_step_timing_action_layout_decoding_and_bound():
     """The timing entry sits after xi and before the gate; it is clipped to [-1, 1]; a
     bound that would leave a swing no tick is refused, naming the value."""

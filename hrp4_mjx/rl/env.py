@@ -170,8 +170,9 @@ def initial_measurement(spec: EnvSpec) -> observation.Measurement:
 
 def sample_episode(spec: EnvSpec, key, level, slope=None):
     """(walker, plan, plan index, slope (2,)) of a new episode at curriculum `level`: its
-    plan from the pool, its slope sampled from the level's range (cfg.fixed_slope_* or
-    `slope`, an evaluation's, replace it; the draws are made all the same)."""
+    plan from the pool, its slope sampled from the level's range or slope_box, zero in a
+    flat_fraction of episodes (cfg.fixed_slope_* or `slope`, an evaluation's, replace it;
+    the draws are made all the same)."""
     cfg, ccfg, robot = spec.cfg, spec.ctrl.cfg, spec.ctrl.robot
     k_plan, k_tx, k_ty = jax.random.split(key, 3)
     if cfg.evaluation.eval_plan:
@@ -188,6 +189,10 @@ def sample_episode(spec: EnvSpec, key, level, slope=None):
         lo, hi = curriculum.slope_range(level, cfg)
         mag = jax.random.uniform(k_tx, (2,), minval=lo, maxval=hi)
         sampled = mag * jnp.where(jax.random.bernoulli(k_ty, 0.5, (2,)), 1.0, -1.0)
+    if cfg.disturbance.flat_fraction > 0:  # a share of flat episodes (key folded from k_ty:
+        # the other draws stay those without it)
+        flat = jax.random.bernoulli(jax.random.fold_in(k_ty, 1), cfg.disturbance.flat_fraction)
+        sampled = jnp.where(flat, 0.0, sampled)
     if cfg.evaluation.fixed_slope_x is not None:
         sampled = jnp.array([cfg.evaluation.fixed_slope_x, cfg.evaluation.fixed_slope_y], jnp.float32)
     if slope is not None:

@@ -179,6 +179,10 @@ class DisturbanceConfig:
     # (x_lo, x_hi, y_lo, y_hi), rad, signed: every episode's tilt uniform in that box
     # whatever the level, to train on one scenario's family (e.g. around Sim 3's slope)
     slope_box: tuple = ()
+    # the share of training episodes on flat ground (slope zero, pushes as drawn), so that an
+    # agent trained on a slope family also sees where nothing calls for moving the plan;
+    # 0 draws no extra key (the episode draws are those without it, bit for bit)
+    flat_fraction: float = 0.0
 
     def __post_init__(self):
         validate(self, _DISTURBANCE_RULES)
@@ -200,6 +204,7 @@ _DISTURBANCE_RULES = {
     **bool_rules(DisturbanceConfig),
     "push_ticks": int_at_least(1),
     "push_probability": unit_interval,
+    "flat_fraction": unit_interval,
     **{name: non_negative for name in ("push_force_min", "push_force_max", "push_offset_min",
                                        "push_offset_max", "slope_min", "slope_max")},
 }
@@ -407,6 +412,8 @@ APPROACHES = {
     "hybrid": dict(xi=0.9, gate=True),
     # not the report's: approach 3 plus the step-timing action (next swing +-15 ticks)
     "approach3_timing": dict(xi=0.9, step_timing_bound=15),
+    # the hybrid's gate over both: displacement and timing entry applied together or not at all
+    "hybrid_timing": dict(xi=0.9, gate=True, step_timing_bound=15),
 }
 
 
