@@ -40,6 +40,16 @@ def _int_at_least(low: int):
     return parse
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
 def _plan_arg(text: str):
     """A plan name, or a JSON list of [vx, vy, omega] triples."""
     text = text.strip()
@@ -197,9 +207,14 @@ def _log(s):
 def cmd_scenario(args) -> int:
     from hrp4_mjx.harness import report
 
+    overrides = {}
+    if args.residual_threshold is not None:
+        if not args.residual_gate:
+            raise ValueError(f"--residual-threshold {args.residual_threshold} only acts with --residual-gate")
+        overrides["residual_threshold"] = args.residual_threshold
     agent = _agent(args.checkpoint)
     metrics, _ = report.scenario_outputs(agent, args.scenario, args.episodes, args.out, seed=args.seed,
-                                         residual_gate=args.residual_gate, log=_log)
+                                         residual_gate=args.residual_gate, log=_log, **overrides)
     print(json.dumps(metrics, indent=2))
     return 0
 
@@ -451,6 +466,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="the episodes' seed")
     p.add_argument("--residual-gate", action="store_true",
                    help="the agent acts only while the residual observer flags a disturbance")
+    p.add_argument("--residual-threshold", type=_positive_float, default=None,
+                   help="the observer's flag threshold on |r|, m^2/s, with --residual-gate "
+                        "(default: the env's, 0.02)")
     p.add_argument("--out", required=True, help="folder: metrics.json, footsteps.png, time_series.png")
 
     for name, helptext in (("sweep-slope", "maximum slope per direction (Figs. 22-23)"),

@@ -69,6 +69,11 @@ def test_eval_commands_reject_bad_input_before_compiling(tmp_path):
     out = _run("scenario", "--scenario", "sim1", "--checkpoint", str(tmp_path / "nope"),
                "--out", str(tmp_path))
     assert out.returncode == 2 and "nope" in out.stderr
+    out = _run("scenario", "--scenario", "sim1", "--residual-threshold", "0.005", "--out", str(tmp_path))
+    assert out.returncode == 2 and "--residual-threshold 0.005" in out.stderr  # without the gate
+    out = _run("scenario", "--scenario", "sim1", "--residual-gate", "--residual-threshold", "-0.01",
+               "--out", str(tmp_path / "neg"))
+    assert out.returncode == 2 and "-0.01" in out.stderr and "--residual-threshold" in out.stderr
     out = _run("sweep-slope", "--angles", "3:1:1", "--out", str(tmp_path))
     assert out.returncode == 2 and "3:1:1" in out.stderr
     out = _run("sweep-push", "--forces=-5,10", "--out", str(tmp_path))

@@ -22,13 +22,15 @@ def save_sweeps(out: str, kind: str, sweeps: list, title: str) -> str:
     return f"sweep_{kind}.png"
 
 
-def scenario_outputs(agent, scenario, episodes, out, seed=0, residual_gate=False, record=1, log=None):
-    """Runs a scenario and writes metrics.json + the report's plots into `out`."""
+def scenario_outputs(agent, scenario, episodes, out, seed=0, residual_gate=False, record=1, log=None,
+                     **overrides):
+    """Runs a scenario and writes metrics.json + the report's plots into `out`; `overrides`
+    (EnvConfig flat keys, e.g. residual_threshold) apply on top of the scenario's."""
     from hrp4_mjx.harness import evaluate, plots
 
     os.makedirs(out, exist_ok=True)
     metrics, res = evaluate.run_scenario(agent, scenario, episodes, seed=seed, record=record,
-                                         residual_gate=residual_gate, log=log)
+                                         residual_gate=residual_gate, log=log, **overrides)
     write_json(os.path.join(out, "metrics.json"), metrics)
     title = f"{scenario}, {agent.name}, episode 0 ({'success' if res['success'][0] else 'failed'})"
     plots.plot_scenario_footsteps(os.path.join(out, "footsteps.png"), res, 0, title=title,
