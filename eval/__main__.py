@@ -204,14 +204,20 @@ def _log(s):
 
 
 
+def _residual_overrides(args) -> dict:
+    """EnvConfig overrides of the residual gate's flags (scenario, render); the error comes
+    before anything is run or written."""
+    if args.residual_threshold is None:
+        return {}
+    if not args.residual_gate:
+        raise ValueError(f"--residual-threshold {args.residual_threshold} only acts with --residual-gate")
+    return {"residual_threshold": args.residual_threshold}
+
+
 def cmd_scenario(args) -> int:
     from hrp4_mjx.harness import report
 
-    overrides = {}
-    if args.residual_threshold is not None:
-        if not args.residual_gate:
-            raise ValueError(f"--residual-threshold {args.residual_threshold} only acts with --residual-gate")
-        overrides["residual_threshold"] = args.residual_threshold
+    overrides = _residual_overrides(args)
     agent = _agent(args.checkpoint)
     metrics, _ = report.scenario_outputs(agent, args.scenario, args.episodes, args.out, seed=args.seed,
                                          residual_gate=args.residual_gate, log=_log, **overrides)
@@ -333,9 +339,10 @@ def cmd_render(args) -> int:
         raise ValueError(f"--width/--height must be even and >= 2, got {args.width}x{args.height}")
     if args.stride < 1:
         raise ValueError(f"--stride must be >= 1, got {args.stride}")
+    overrides = _residual_overrides(args)
     agent = _agent(args.checkpoint)
     metrics, res = evaluate.run_scenario(agent, args.scenario, 1, seed=args.seed, record=1,
-                                         residual_gate=args.residual_gate, log=_log)
+                                         residual_gate=args.residual_gate, log=_log, **overrides)
     tr, env = res["trace"], res["env"]
     live = tr["live"][0].astype(bool)
     qpos = tr["qpos"][0][live].reshape(-1, tr["qpos"].shape[-1])
@@ -549,6 +556,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="the episodes' seed (episode 0 is rendered)")
     p.add_argument("--residual-gate", action="store_true",
                    help="the agent acts only while the residual observer flags a disturbance")
+    p.add_argument("--residual-threshold", type=_positive_float, default=None,
+                   help="the observer's flag threshold on |r|, m^2/s, with --residual-gate "
+                        "(default: the env's, 0.02)")
     p.add_argument("--stride", type=_int_at_least(1), default=4, help="render every k-th tick (4 -> 25 fps)")
     p.add_argument("--width", type=int, default=640, help="pixels, even")
     p.add_argument("--height", type=int, default=480, help="pixels, even")

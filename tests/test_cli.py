@@ -82,6 +82,12 @@ def test_eval_commands_reject_bad_input_before_compiling(tmp_path):
     assert out.returncode == 2 and "sim7" in out.stderr
     out = _run("render", "--scenario", "sim1", "--width", "321", "--out", str(tmp_path / "v.mp4"))
     assert out.returncode == 2 and "321" in out.stderr
+    out = _run("render", "--scenario", "sim1", "--residual-threshold", "0.005",
+               "--out", str(tmp_path / "v.mp4"))
+    assert out.returncode == 2 and "--residual-threshold 0.005" in out.stderr  # without the gate
+    out = _run("render", "--scenario", "sim1", "--residual-gate", "--residual-threshold", "0",
+               "--out", str(tmp_path / "v.mp4"))
+    assert out.returncode == 2 and "--residual-threshold" in out.stderr
     assert not any(tmp_path.iterdir())
 
 
