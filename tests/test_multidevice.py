@@ -30,6 +30,10 @@ TINY = dict(num_envs=4, batch_size=4, num_minibatches=2, unroll_length=5, num_up
 STEPS = 80
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CACHE = os.path.join(ROOT, ".jax_cache")  # the conftest's persistent compilation cache
+# the worker compiles brax's pmapped training epoch and evaluator cold on a clean checkout:
+# 161-242 s on two CI machines, over 540 s on a third while the other test worker shared its
+# 2 cores; the bound is for a hung compile, not a benchmark
+WORKER_TIMEOUT_S = 1800
 
 
 def _worker(out_path: str, run_dir: str) -> None:
@@ -111,7 +115,7 @@ def record(tmp_path_factory):
     env["PYTHONPATH"] = os.pathsep.join(p for p in (ROOT, env.get("PYTHONPATH")) if p)
     t0 = time.time()
     proc = subprocess.run([sys.executable, os.path.abspath(__file__), out, str(tmp / "run")], cwd=ROOT,
-                          env=env, capture_output=True, text=True, timeout=540)
+                          env=env, capture_output=True, text=True, timeout=WORKER_TIMEOUT_S)
     wall = time.time() - t0
     assert proc.returncode == 0, f"worker failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
     with open(out, "rb") as f:
@@ -126,7 +130,7 @@ def _epoch(rec):
     return epochs[0]
 
 
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(WORKER_TIMEOUT_S + 120)
 def test_training_ran_pmapped_over_both_devices(record):
     assert record["local_device_count"] == DEVICES
     epoch = _epoch(record)
@@ -139,7 +143,7 @@ def test_training_ran_pmapped_over_both_devices(record):
     assert record["summary"]["num_envs"] == TINY["num_envs"]
 
 
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(WORKER_TIMEOUT_S + 120)
 def test_global_batch_is_split_across_devices(record):
     epoch = _epoch(record)
     per_device = TINY["num_envs"] // DEVICES
@@ -154,7 +158,7 @@ def test_global_batch_is_split_across_devices(record):
     assert not (final_obs[0] == final_obs[1]).all()
 
 
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(WORKER_TIMEOUT_S + 120)
 def test_parameters_stay_identical_across_devices(record):
     snaps = [u for u in record["unpmap"] if u["is_params"]]
     # initial evaluation + initial policy_params_fn, 2 x (policy_params_fn after each epoch), return
