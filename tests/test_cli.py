@@ -327,6 +327,28 @@ def test_train_resume_errors_are_one_line_before_anything_is_written(tmp_path, c
     assert (run / "config.json").read_text() == config  # never rewritten
 
 
+def test_train_init_from_errors_are_one_line(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "new"
+    assert train_cli.main(["--out", str(out), "--init-from", str(tmp_path / "nowhere")]) == 2
+    assert "no such folder" in _err_line(capsys) and not out.exists()
+    (tmp_path / "bare").mkdir()
+    assert train_cli.main(["--out", str(out), "--init-from", str(tmp_path / "bare")]) == 2
+    assert "no checkpoints/" in _err_line(capsys)
+    run = _fake_run(tmp_path / "run")
+    assert train_cli.main(["--out", str(run), "--resume", "--init-from", str(run)]) == 2
+    assert "drop one of them" in _err_line(capsys)
+    assert train_cli.main(["--out", str(out), "--init-from", str(run), "--set", "init_gate_logit=2.0"]) == 2
+    assert "action_layer_bias=True" in _err_line(capsys)  # a base rate needs the bias and a gate
+    from hrp4_mjx.rl import training
+
+    def train(*args, **kwargs):  # what init_params_from raises on a mismatch
+        raise ValueError("init_from 'x': its observation has 116 entries and this run's 108")
+
+    monkeypatch.setattr(training, "train", train)
+    assert train_cli.main(["--out", str(out), "--init-from", str(run)]) == 2
+    assert "116 entries" in _err_line(capsys)
+
+
 def test_train_resume_value_errors_of_train_exit_2(tmp_path, capsys, monkeypatch):
     from hrp4_mjx.rl import training
 

@@ -33,8 +33,9 @@ def test_field_names_are_unique_across_sub_configs():
     assert not set(names) & set(SECTIONS)  # a flat key never names a sub-config
     assert tuple(FIELD_SECTION) == tuple(names)
     assert {f.name for f in dataclasses.fields(EnvConfig)} == set(TOP_LEVEL) | set(SECTIONS)
-    # the flat EnvConfig's fields, all kept (70 + step_timing_bound, slope_box, flat_fraction)
-    assert len(names) == 73
+    # the flat EnvConfig's fields, all kept (70 + step_timing_bound, slope_box, flat_fraction,
+    # gate_open_cost)
+    assert len(names) == 74
 
 
 def test_layout_of_the_sub_configs():

@@ -183,6 +183,19 @@ def test_ang_mom_gated_and_value():
     assert on["total"] - off["total"] == pytest.approx(3.5 * math.exp(-1.0), rel=1e-5)
 
 
+def test_gate_cost_charges_an_open_gate_only():
+    cfg = make_env_config("hybrid", gate_open_cost=0.3)
+    open_, closed = r(cfg, gate=1.0), r(cfg, gate=0.0)
+    assert open_["gate"] == pytest.approx(-0.3) and closed["gate"] == 0.0
+    assert closed["total"] - open_["total"] == pytest.approx(0.3, rel=1e-5)
+    assert r(CFG)["gate"] == 0.0  # the report's reward (cost 0): b = 1 costs nothing
+    assert r(make_env_config("hybrid"), gate=1.0)["gate"] == 0.0
+    with pytest.raises(ValueError, match="gate_open_cost = 0.3: charges an open hybrid gate"):
+        make_env_config("approach3", gate_open_cost=0.3)
+    with pytest.raises(ValueError, match="RewardConfig.gate_open_cost = -1.0"):
+        make_env_config("hybrid", gate_open_cost=-1.0)
+
+
 def test_floor():
     # feet collision (-1500), DS action a'a = 8e-4, CoM velocity off by 1 m/s in x and y
     # (Ker ~ 0), feet 0.05 m apart (fs1 ~ -10), next footstep 1 m from the original (fs2 ~ 0)

@@ -3,6 +3,7 @@ folder, checkpoints, resume and the policy loader, for the standard and the hybr
 Slow by nature (each ppo.train compiles the env step twice): one run per head, shared."""
 
 import csv
+import dataclasses
 import importlib.util
 import json
 import os
@@ -203,16 +204,76 @@ def test_resume_continues_from_the_saved_step(standard_run, tmp_path):
     assert training.last_training_level(str(tmp_path / "empty")) is None
 
 
-def test_hybrid_head_trains_and_checkpoints(tmp_path):
+def test_hybrid_head_trains_and_checkpoints(standard_run, tmp_path):
+    """A hybrid started from the standard run (--init-from, the gate's base rate in a bias):
+    its first checkpoint is the standard agent plus the gate, and it trains and reloads."""
     run = str(tmp_path / "hybrid")
-    make_policy, params, summary = training.train(_cfg("hybrid", 200), run, progress=False)
-    policy, _ = training.load_policy(run, deterministic=True)
+    cfg = _cfg("hybrid", 200, action_layer_bias=True, init_gate_logit=2.0, init_from=standard_run[0])
+    make_policy, params, summary = training.train(cfg, run, progress=False)
+    src_step = training.latest_checkpoint(standard_run[0])[1]
+    assert summary["initialised_from"] == {"path": os.path.abspath(standard_run[0]), "step": src_step}
+    with open(os.path.join(run, "config.json")) as f:
+        assert json.load(f)["train"]["init_from"] == standard_run[0]
+    # the step-0 checkpoint (saved before any update) holds the converted parameters
+    from brax.training import checkpoint as brax_checkpoint
+
+    first = brax_checkpoint.load(os.path.join(run, "checkpoints", f"{0:012d}"))
+    src = brax_checkpoint.load(training.latest_checkpoint(standard_run[0])[0])
+    last_src, last_dst = src[1]["params"]["hidden_2"], first[1]["params"]["hidden_2"]
+    np.testing.assert_array_equal(np.asarray(last_dst["kernel"])[:, :6], np.asarray(last_src["kernel"]))
+    assert not np.asarray(last_dst["kernel"])[:, 6].any()
+    np.testing.assert_array_equal(np.asarray(last_dst["bias"]), [0, 0, 0, 0, 0, 0, 2.0])
+    for a, b in zip(jax.tree_util.tree_leaves(src[2]), jax.tree_util.tree_leaves(first[2]), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # the value network
+    policy, _ = training.load_policy(run, deterministic=True)  # reads action_layer_bias back
     obs = jnp.zeros((3, 27))
     action, _ = policy(obs, jax.random.PRNGKey(0))
     assert action.shape == (3, 4)  # dx, dy, dtheta, gate
     assert set(np.unique(np.asarray(action[:, -1]))) <= {-1.0, 1.0}  # the deterministic gate
     trained, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))
     np.testing.assert_allclose(np.asarray(trained), np.asarray(action), atol=1e-6)
+
+
+def test_init_from_a_shipped_agent_keeps_its_outputs_and_refuses_mismatches():
+    """The shipped standard agent into the hybrid with the same action: on any observation
+    the hybrid's Gaussian parameters and value are the agent's, and p(act) is
+    sigmoid(init_gate_logit); an observation or action that does not match is refused."""
+    agent = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                         "agents", "approach3_timing_mix")
+    cfg = training.TrainConfig(preset="hybrid_timing", env_overrides=(("frame_stack", 4),),
+                               action_layer_bias=True, init_gate_logit=1.5, init_from=agent)
+    env_cfg = cfg.env_config()
+    params, step = training.init_params_from(agent, cfg, env_cfg)
+    src_cfg, src_nets, src_params, src_step = training.load_networks(agent)
+    assert step == src_step
+    from brax.training.acme import running_statistics
+
+    from hrp4_mjx.rl.env import FootstepEnv
+
+    sizes = FootstepEnv.sizes_only(env_cfg)
+    nets = training.network_factory(env_cfg, action_layer_bias=True)(
+        sizes["observation_size"], sizes["action_size"],
+        preprocess_observations_fn=running_statistics.normalize)
+    obs = jnp.asarray(np.random.default_rng(0).normal(size=(32, sizes["observation_size"])), jnp.float32)
+    want = np.asarray(src_nets.policy_network.apply(src_params[0], src_params[1], obs))
+    got = np.asarray(nets.policy_network.apply(params[0], params[1], obs))
+    n2 = want.shape[1]
+    assert got.shape == (32, n2 + 1) and np.abs(want).max() > 1e-2
+    np.testing.assert_allclose(got[:, :n2], want, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(got[:, n2], 1.5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(nets.value_network.apply(params[0], params[2], obs)),
+                               np.asarray(src_nets.value_network.apply(src_params[0], src_params[2], obs)),
+                               rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="observation has .* entries and this run's"):
+        training.init_params_from(agent, dataclasses.replace(cfg, env_overrides=()),
+                                  make_env_config("hybrid_timing"))
+    with pytest.raises(ValueError, match="continuous action has 4 entries and this run's 5"):
+        training.init_params_from(agent, cfg, make_env_config("hybrid_timing", frame_stack=4, learn_xi=True,
+                                                              xi_min=0.0, xi_max=1.0))
+    with pytest.raises(ValueError, match="init_gate_logit = 1.5: .* action_layer_bias=True"):
+        dataclasses.replace(cfg, action_layer_bias=False)
+    with pytest.raises(ValueError, match="cannot load its newest checkpoint"):
+        training.init_params_from(os.path.dirname(agent), cfg, env_cfg)
 
 
 def _ship_agent_script():

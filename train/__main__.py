@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import difflib
 import json
+import os
 import sys
 
 from hrp4_mjx.harness.cli import (
@@ -26,7 +27,8 @@ from hrp4_mjx.harness.cli import (
 
 # TrainConfig fields that have a flag of their own (--set refuses them, naming the flag)
 FLAG_KEYS = {"preset": "--preset", "num_envs": "--num-envs", "num_timesteps": "--timesteps",
-             "seed": "--seed", "env_overrides": "--set KEY=VALUE with EnvConfig keys"}
+             "seed": "--seed", "init_from": "--init-from",
+             "env_overrides": "--set KEY=VALUE with EnvConfig keys"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,6 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="PPO and environment seed")
     parser.add_argument("--resume", action="store_true",
                         help="continue from the newest checkpoint in --out")
+    parser.add_argument("--init-from", metavar="DIR",
+                        help="start a new run from the newest checkpoint of this run or agent folder "
+                             "(a standard agent into a hybrid preset too: see TrainConfig.init_from) "
+                             "(default: a fresh initialisation)")
     parser.add_argument("--distributed", action="store_true",
                         help="call jax.distributed.initialize() first (multi-host; JAX_* env vars)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -126,6 +132,13 @@ def main(argv=None) -> int:
         if args.out is None:
             raise UsageError("--out is required (the run folder)")
         check_out(args.out)
+        if args.init_from is not None and args.resume:
+            raise UsageError("--init-from starts a new run; --resume continues one from its own checkpoint "
+                             "(drop one of them)")
+        if args.init_from is not None and not os.path.isdir(args.init_from):
+            raise UsageError(f"--init-from {args.init_from!r}: no such folder")
+        if args.init_from is not None and not os.path.isdir(os.path.join(args.init_from, "checkpoints")):
+            raise UsageError(f"--init-from {args.init_from!r}: no checkpoints/ in it (a run or agent folder)")
         for flag, value in (("--num-envs", args.num_envs), ("--timesteps", args.timesteps)):
             if value is not None and value < 1:
                 raise UsageError(f"{flag} must be >= 1, got {value}")
@@ -141,7 +154,8 @@ def main(argv=None) -> int:
         env_fields = set(FIELD_SECTION)  # flat keys, routed to their sub-configs by make_env_config
         train_kw, env_kw = split_sets(args.set, train_fields, env_fields)
         cfg = training.TrainConfig(preset=args.preset, num_envs=args.num_envs, num_timesteps=args.timesteps,
-                                   seed=args.seed, env_overrides=tuple(sorted(env_kw.items())), **train_kw)
+                                   seed=args.seed, init_from=args.init_from,
+                                   env_overrides=tuple(sorted(env_kw.items())), **train_kw)
         cfg.check_batch(jax.local_device_count())
         check_resume(cfg, args.out, args.resume)
     except (ValueError, TypeError) as e:
@@ -150,7 +164,7 @@ def main(argv=None) -> int:
     try:
         _, _, summary = training.train(cfg, args.out, resume=args.resume)
     except ValueError as e:
-        if not str(e).startswith("--resume"):
+        if not str(e).startswith(("--resume", "init_from")):
             raise  # not a flag problem: keep the traceback
         print(f"error: {e}", file=sys.stderr)
         return 2

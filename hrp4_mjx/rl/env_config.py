@@ -130,6 +130,11 @@ class RewardConfig:
     use_footstep_bonus: bool = True
     w_action_swing: float = 1.0
     w_action_ds: float = 1.0
+    # not the report's: charged on every agent step the hybrid's gate is open (r_gate =
+    # -this x b). The report's reward charges acting only through a^T a (eq. 8-9), which at
+    # 1-10 cm displacements is 1e-4-1e-2 per step against an alive bonus of 3: too little to
+    # teach the gate when not to act. 0 (the default) is the report's reward.
+    gate_open_cost: float = 0.0
     action_damping: float = 1e-3  # the 1e-3 in eq. 8
     terminated_penalty: float = -300.0
     penalty_mpc_inaccurate: float = 1.0
@@ -159,6 +164,7 @@ _REWARD_RULES = {
     **{name: positive
        for name in ("sigma_vel_ref", "sigma_ang_mom", "sigma_footstep", "sigma_footstep_bonus")},
     "action_damping": non_negative,
+    "gate_open_cost": non_negative,
 }
 
 
@@ -341,6 +347,10 @@ class EnvConfig:
             fail(self, "step_timing", f"unknown step timing; choose one of {sorted(STEP_TIMINGS)}")
         if self.robot not in ROBOTS:
             fail(self, "robot", f"unknown robot; choose one of {sorted(ROBOTS)}")
+        if self.reward.gate_open_cost and not self.action.gate:
+            raise ValueError(f"EnvConfig.reward.gate_open_cost = {self.reward.gate_open_cost!r}: charges "
+                             "an open hybrid gate, and this config has none (action.gate = False; "
+                             "use a hybrid preset, or 0)")
 
     def replace(self, **changes) -> "EnvConfig":
         """A copy with `changes`: flat field names (routed to their sub-config, FIELD_SECTION)

@@ -39,7 +39,7 @@ from hrp4_mjx.rl import terminations as terminations_lib
 from hrp4_mjx.rl.env_config import EnvConfig
 
 REWARD_NAMES = ("state", "phase", "checkpoint", "com_vel", "footstep_close", "footstep_bonus",
-                "ang_mom", "total")
+                "ang_mom", "gate", "total")
 
 
 @struct.dataclass
@@ -77,6 +77,9 @@ class RewardInputs:
       ang_mom: (2,) float32 angular momentum L about the support contact point, kg m^2/s.
       ang_mom_des: (2,) float32 desired L_des (from nominal runs), kg m^2/s; zeros when
         cfg.reward.use_ang_mom_reward is off.
+
+    Gate (r_gate, not in the report):
+      gate: () float 0/1, the hybrid's gate this step (default 1: a policy without one).
     """
 
     terminations: dict
@@ -94,6 +97,8 @@ class RewardInputs:
     next_footstep_orig: jnp.ndarray
     ang_mom: jnp.ndarray
     ang_mom_des: jnp.ndarray
+    # the hybrid's gate b in {0, 1} this step (1 for a policy without a gate): r_gate
+    gate: jnp.ndarray | float = 1.0
 
 
 def _f32(x):
@@ -198,6 +203,13 @@ def ang_mom_reward(cfg: EnvConfig, ang_mom, ang_mom_des):
     return cfg.reward.w_ang_mom * jnp.exp(-e2 / cfg.reward.sigma_ang_mom**2)
 
 
+def gate_reward(cfg: EnvConfig, gate):
+    """r_gate, (): -gate_open_cost x b, the cost of an open hybrid gate (not in the report;
+    0 with the default cost, and for a policy without a gate only if the cost is 0: the
+    caller passes b = 1 there, and EnvConfig refuses the cost without a gate)."""
+    return -cfg.reward.gate_open_cost * _f32(gate)
+
+
 def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
     """Every reward term of one env step by name, plus 'total'.
 
@@ -222,6 +234,7 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
                            if cfg.reward.use_footstep_bonus else zero),
         "ang_mom": (ang_mom_reward(cfg, inputs.ang_mom, inputs.ang_mom_des)
                     if cfg.reward.use_ang_mom_reward else zero),
+        "gate": gate_reward(cfg, inputs.gate),
     }
     terms = {k: jnp.where(jnp.isfinite(v), _f32(v), 0.0) for k, v in terms.items()}
     terms["total"] = jnp.maximum(sum(terms.values()), _f32(cfg.reward.reward_floor))
@@ -230,4 +243,5 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
 
 __all__ = ["REWARD_NAMES", "RewardInputs", "kernel", "state_reward", "swing_reward",
            "double_support_reward", "phase_reward", "checkpoint_reward", "com_vel_reward",
-           "footstep_close_reward", "footstep_bonus_reward", "ang_mom_reward", "compute_rewards"]
+           "footstep_close_reward", "footstep_bonus_reward", "ang_mom_reward", "gate_reward",
+           "compute_rewards"]

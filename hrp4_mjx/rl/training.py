@@ -86,6 +86,16 @@ class TrainConfig:
     # training (the deterministic action, loc, is unaffected): below 1 the untrained policy
     # explores less around the nominal plan (with zero_action_layer its std is 0.69 x this)
     exploration_std_scale: float = 1.0
+    # a bias on the policy's action layer (the report has none): with the hybrid head it
+    # gives the gate a base rate of its own, so that p(act) can start away from 0.5
+    action_layer_bias: bool = False
+    # a run or agent folder whose newest checkpoint starts this run (a new run only; --resume
+    # restores the run's own): hidden layers, value network and observation normaliser
+    # copied, the action layer's Gaussian columns copied; a standard agent into a hybrid
+    # adds the gate's column (zero weights, bias init_gate_logit with action_layer_bias).
+    # See init_params_from.
+    init_from: str | None = None
+    init_gate_logit: float = 0.0  # p(act) at the start = sigmoid(this) (needs action_layer_bias)
     num_evals: int = 10  # also the checkpoint interval
     # brax's evaluator (num_eval_envs episodes from start_level, deterministic policy) at
     # step 0 and after every interval: metrics.csv's eval/* columns and summary.json's
@@ -120,7 +130,11 @@ class TrainConfig:
 
     def __post_init__(self):
         validate(self, _TRAIN_RULES)
-        self.env_config()  # validates the env overrides too
+        env_cfg = self.env_config()  # validates the env overrides too
+        if self.init_gate_logit and not (self.action_layer_bias and env_cfg.action.gate):
+            raise ValueError(f"TrainConfig.init_gate_logit = {self.init_gate_logit!r}: the gate's base "
+                             "rate is the action layer's bias: needs a hybrid preset and "
+                             "action_layer_bias=True")
 
     def env_config(self) -> EnvConfig:
         """The preset's EnvConfig with env_overrides (flat keys, routed to their sub-configs)."""
@@ -149,22 +163,28 @@ _TRAIN_RULES = {
     "entropy_cost": non_negative,
     "training_metrics_steps": optional(int_at_least(1), "every PPO step"),
     "max_train_s": optional(positive, "no budget"),
+    "init_from": optional(lambda v: None if isinstance(v, str) and v else "must be a folder path",
+                          "a fresh initialisation"),
+    "init_gate_logit": lambda v: (None if isinstance(v, (int, float)) and not isinstance(v, bool)
+                                  and math.isfinite(v) else "must be a finite number"),
     **bool_rules(TrainConfig),
     **{name: int_at_least(1) for name in ("num_updates_per_batch", "unroll_length", "num_evals")},
 }
 
 
-def network_factory(env_cfg: EnvConfig, zero_action_layer: bool = False, exploration_std_scale: float = 1.0):
-    """The report's networks: policy and value MLPs 2x64 tanh, no bias on the action layer;
-    the hybrid Gaussian-Bernoulli head when the env has the gate. zero_action_layer only
-    changes the initialisation (a restored checkpoint's parameters replace it);
-    exploration_std_scale scales the Gaussian's std (TrainConfig's)."""
+def network_factory(env_cfg: EnvConfig, zero_action_layer: bool = False, exploration_std_scale: float = 1.0,
+                    action_layer_bias: bool = False):
+    """The report's networks: policy and value MLPs 2x64 tanh, no bias on the action layer
+    (unless action_layer_bias); the hybrid Gaussian-Bernoulli head when the env has the
+    gate. zero_action_layer only changes the initialisation (a restored checkpoint's
+    parameters replace it); exploration_std_scale scales the Gaussian's std (TrainConfig's)."""
     import functools
 
     from hrp4_mjx.rl import policy
 
     make = policy.make_hybrid_ppo_networks if env_cfg.action.gate else policy.make_standard_ppo_networks
-    return functools.partial(make, zero_action_layer=zero_action_layer, var_scale=exploration_std_scale)
+    return functools.partial(make, zero_action_layer=zero_action_layer, var_scale=exploration_std_scale,
+                             action_layer_bias=action_layer_bias)
 
 
 def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
@@ -332,6 +352,12 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     run_dir = os.path.abspath(run_dir)  # orbax saves and restores only absolute paths
     # every resume problem is found before the run folder is created or its config rewritten
     restore, offset = resume_point(cfg, run_dir) if resume else (None, 0)
+    if resume and cfg.init_from is None:  # keep where the run started from in its config
+        with open(os.path.join(run_dir, "config.json")) as f:
+            saved = json.load(f)["train"]
+        if saved.get("init_from"):
+            cfg = dataclasses.replace(cfg, init_from=saved["init_from"],
+                                      init_gate_logit=saved.get("init_gate_logit", 0.0))
     os.makedirs(run_dir, exist_ok=True)
     resolved = {"train": dataclasses.asdict(cfg), "env": dataclasses.asdict(env_cfg)}
     with open(os.path.join(run_dir, "config.json"), "w") as f:
@@ -361,10 +387,13 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
         save_checkpoint(ckpt_root, int(step) + offset, params)
         newest.update(make_policy=make_policy, params=params, step=int(step))
 
+    init_params, init_step = None, None
+    if cfg.init_from is not None and not resume:  # a resumed run restores its own checkpoint
+        init_params, init_step = init_params_from(cfg.init_from, cfg, env_cfg)
     t0 = time.time()
     try:
         make_policy, params, _ = _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger,
-                                          save_params)
+                                          save_params, init_params)
     except TimeBudgetReached:
         make_policy, params = newest["make_policy"], newest["params"]
     finally:
@@ -379,6 +408,8 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     summary = {
         "preset": cfg.preset, "device": str(jax.devices()[0].device_kind),
         "num_envs": cfg.num_envs, "num_timesteps": cfg.num_timesteps, "resumed_from_step": offset,
+        "initialised_from": (None if init_params is None
+                             else {"path": os.path.abspath(cfg.init_from), "step": init_step}),
         "resumed_training_level": resumed_level,
         "trained_steps": trained, "final_step": offset + trained,
         "stopped_by_time_budget": stopped_by_budget, "max_train_s": cfg.max_train_s,
@@ -396,7 +427,7 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     return make_policy, params, summary
 
 
-def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, save_params):
+def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, save_params, init_params=None):
     from hrp4_mjx.rl.env import wrap_for_training
 
     return ppo.train(
@@ -421,13 +452,100 @@ def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, sa
         num_evals=cfg.num_evals,
         run_evals=cfg.run_evals,
         seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
-        network_factory=network_factory(env_cfg, cfg.zero_action_layer, cfg.exploration_std_scale),
+        network_factory=network_factory(env_cfg, cfg.zero_action_layer, cfg.exploration_std_scale,
+                                        cfg.action_layer_bias),
         restore_checkpoint_path=restore,
+        restore_params=init_params,  # brax: these override restore_checkpoint_path (never both here)
         progress_fn=logger,
         policy_params_fn=save_params,
         log_training_metrics=cfg.log_training_metrics,
         training_metrics_steps=cfg.training_metrics_steps,
     )
+
+
+def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
+    """((normalizer, policy, value) params, source step): the starting point of a new run of
+    `cfg` taken from the newest checkpoint of `source_dir` (a run or agent folder).
+
+    The observation must be the same (size and normalisation) and so must the continuous
+    action (its size); hidden layers, the value network and the normaliser's statistics
+    are copied as they are. The action layer's Gaussian columns [loc, scale_raw] are
+    copied; where this run's policy has a gate and the source has none (a standard agent
+    into a hybrid), the gate's column gets zero weights and, with action_layer_bias, the
+    bias cfg.init_gate_logit, so that the hybrid starts as the source agent acting with
+    p(act) = sigmoid(init_gate_logit) everywhere. ValueError, starting "init_from", names
+    what does not match."""
+    from hrp4_mjx.rl.env import FootstepEnv
+
+    where = f"init_from {source_dir!r}"
+    try:
+        src_cfg, _, src_params, src_step = load_networks(source_dir)
+        with open(os.path.join(os.path.abspath(source_dir), "config.json")) as f:
+            src_train = json.load(f)["train"]
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"{where}: cannot load its newest checkpoint ({type(e).__name__}: {e})") from None
+    src, dst = FootstepEnv.sizes_only(src_cfg), FootstepEnv.sizes_only(env_cfg)
+    if src["observation_size"] != dst["observation_size"]:
+        raise ValueError(f"{where}: its observation has {src['observation_size']} entries and this run's "
+                         f"{dst['observation_size']} (frame_stack, the observation's flags and the "
+                         "step-timing action must match)")
+    src_normalize = bool(src_train.get("normalize_observations", True))
+    if src_normalize != cfg.normalize_observations:
+        raise ValueError(f"{where}: normalize_observations differs ({src_normalize} there, "
+                         f"{cfg.normalize_observations} here)")
+    n_src = src["action_size"] - int(src_cfg.action.gate)
+    n_dst = dst["action_size"] - int(env_cfg.action.gate)
+    if n_src != n_dst:
+        raise ValueError(f"{where}: its continuous action has {n_src} entries and this run's {n_dst} "
+                         "(the preset's displacement, xi and step-timing entries must match)")
+    nets = network_factory(env_cfg, action_layer_bias=cfg.action_layer_bias)(
+        dst["observation_size"], dst["action_size"])
+    fresh = nets.policy_network.init(jax.random.PRNGKey(cfg.seed))
+    policy = _copy_policy(src_params[1], fresh, 2 * n_dst, src_cfg.action.gate, env_cfg.action.gate,
+                          cfg.init_gate_logit, where)
+    return (src_params[0], policy, src_params[2]), src_step
+
+
+def _copy_policy(src, fresh, n_gauss: int, src_gate: bool, dst_gate: bool, gate_logit: float, where: str):
+    """`fresh` (this run's initial policy params, the tree brax's optimiser state is built
+    on) with the values of `src` (see init_params_from); n_gauss = 2 x continuous dims."""
+    import numpy as np
+
+    src_layers, dst_layers = src["params"], fresh["params"]
+    if sorted(src_layers) != sorted(dst_layers):
+        raise ValueError(f"{where}: its policy has layers {sorted(src_layers)}, "
+                         f"this run's {sorted(dst_layers)}")
+    last = f"hidden_{len(dst_layers) - 1}"
+    out = {}
+    for name, layer in dst_layers.items():
+        s = {k: np.asarray(v) for k, v in src_layers[name].items()}
+        d = {k: np.asarray(v) for k, v in layer.items()}
+        if name != last:
+            for k in d:
+                if k not in s or s[k].shape != d[k].shape:
+                    raise ValueError(f"{where}: policy layer {name}/{k} is "
+                                     f"{s[k].shape if k in s else 'absent'} there, {d[k].shape} here")
+            out[name] = {k: jax.numpy.asarray(s[k]) for k in d}
+            continue
+        if "bias" in s and "bias" not in d and np.any(s["bias"]):
+            raise ValueError(f"{where}: its action layer has a bias and this run's none "
+                             "(set action_layer_bias=True)")
+        kernel = np.zeros_like(d["kernel"])
+        kernel[:, :n_gauss] = s["kernel"][:, :n_gauss]
+        if dst_gate and src_gate:
+            kernel[:, n_gauss] = s["kernel"][:, n_gauss]
+        new = {"kernel": kernel}
+        if "bias" in d:
+            bias = np.zeros_like(d["bias"])
+            if "bias" in s:
+                bias[:n_gauss] = s["bias"][:n_gauss]
+                if dst_gate and src_gate:
+                    bias[n_gauss] = s["bias"][n_gauss]
+            if dst_gate and not src_gate:
+                bias[n_gauss] = gate_logit
+            new["bias"] = bias
+        out[name] = {k: jax.numpy.asarray(v) for k, v in new.items()}
+    return {**fresh, "params": out}
 
 
 def save_checkpoint(root: str, step: int, params) -> str:
@@ -472,7 +590,8 @@ def load_networks(run_dir: str):
         lambda x, y: x)
     # the std scale matters to sampled actions only; run folders before it had 1
     std_scale = saved["train"].get("exploration_std_scale", 1.0)
-    networks = network_factory(env_cfg, exploration_std_scale=std_scale)(
+    networks = network_factory(env_cfg, exploration_std_scale=std_scale,
+                               action_layer_bias=saved["train"].get("action_layer_bias", False))(
         env["observation_size"], env["action_size"], preprocess_observations_fn=preprocess)
     params = brax_checkpoint.load(found[0])
     return env_cfg, networks, params, found[1]
