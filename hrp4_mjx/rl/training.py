@@ -530,17 +530,14 @@ def _copy_policy(src, fresh, n_gauss: int, src_gate: bool, dst_gate: bool, gate_
         if "bias" in s and "bias" not in d and np.any(s["bias"]):
             raise ValueError(f"{where}: its action layer has a bias and this run's none "
                              "(set action_layer_bias=True)")
+        keep = n_gauss + int(src_gate and dst_gate)  # the columns both layers have: [loc, scale_raw(, gate)]
         kernel = np.zeros_like(d["kernel"])
-        kernel[:, :n_gauss] = s["kernel"][:, :n_gauss]
-        if dst_gate and src_gate:
-            kernel[:, n_gauss] = s["kernel"][:, n_gauss]
+        kernel[:, :keep] = s["kernel"][:, :keep]
         new = {"kernel": kernel}
         if "bias" in d:
             bias = np.zeros_like(d["bias"])
             if "bias" in s:
-                bias[:n_gauss] = s["bias"][:n_gauss]
-                if dst_gate and src_gate:
-                    bias[n_gauss] = s["bias"][n_gauss]
+                bias[:keep] = s["bias"][:keep]
             if dst_gate and not src_gate:
                 bias[n_gauss] = gate_logit
             new["bias"] = bias
