@@ -276,6 +276,51 @@ def test_init_from_a_shipped_agent_keeps_its_outputs_and_refuses_mismatches():
         training.init_params_from(os.path.dirname(agent), cfg, env_cfg)
 
 
+def test_init_from_a_timing_agent_into_approach3_drops_the_timing_exactly():
+    """The shipped step-timing agent into the report's approach 3: on observations drawn
+    from the agent's own statistics, with the timing entries at 0 (what approach 3 sees:
+    it never changes a swing), the new policy's dx, dy, dtheta loc and scale and its value
+    equal the agent's; the timing entries did matter to the agent (so dropping them
+    without folding their normalised zero into the biases would fail this)."""
+    from brax.training.acme import running_statistics
+
+    from hrp4_mjx.rl.env import FootstepEnv
+    from hrp4_mjx.rl.observation import observation_layout
+
+    agent = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                         "agents", "approach3_timing_mix")
+    cfg = training.TrainConfig(preset="approach3", env_overrides=(("frame_stack", 4),), init_from=agent)
+    env_cfg = cfg.env_config()
+    params, _ = training.init_params_from(agent, cfg, env_cfg)
+    src_cfg, src_nets, src_params, _ = training.load_networks(agent)
+    src_layout, dst_layout = observation_layout(src_cfg), observation_layout(env_cfg)
+    assert (src_layout.size, dst_layout.size) == (116, 108)
+    mean, std = np.asarray(src_params[0].mean), np.asarray(src_params[0].std)
+    obs = (mean + std * np.random.default_rng(0).normal(size=(32, src_layout.size))).astype(np.float32)
+    timing = np.zeros(src_layout.size, bool)
+    for frame in range(4):
+        timing[src_layout.slice("step_timing", frame)] = True
+    obs[:, timing] = 0.0
+    np.testing.assert_array_equal(np.asarray(params[0].mean), mean[~timing])
+    nets = training.network_factory(env_cfg)(FootstepEnv.sizes_only(env_cfg)["observation_size"], 3,
+                                            preprocess_observations_fn=running_statistics.normalize)
+    want = np.asarray(src_nets.policy_network.apply(src_params[0], src_params[1], jnp.asarray(obs)))
+    got = np.asarray(nets.policy_network.apply(params[0], params[1], jnp.asarray(obs[:, ~timing])))
+    np.testing.assert_allclose(got, want[:, [0, 1, 2, 4, 5, 6]], rtol=1e-5, atol=1e-5)  # timing: 3, 7
+    value = np.asarray(nets.value_network.apply(params[0], params[2], jnp.asarray(obs[:, ~timing])))
+    np.testing.assert_allclose(value, np.asarray(src_nets.value_network.apply(src_params[0], src_params[2],
+                                                                              jnp.asarray(obs))),
+                               rtol=1e-5, atol=1e-5)
+    moved = obs.copy()
+    moved[:, timing] = 0.1
+    assert np.abs(np.asarray(src_nets.value_network.apply(src_params[0], src_params[2], jnp.asarray(moved)))
+                  - value).max() > 0.1
+    # dropping the timing leaves dx, dy, dtheta: a learned xi in its place is refused
+    with pytest.raises(ValueError, match=r"'timing'\] there, \['dx', 'dy', 'dtheta', 'xi'\] here"):
+        training.init_params_from(agent, dataclasses.replace(cfg, preset="approach3_learned_xi"),
+                                  make_env_config("approach3_learned_xi", frame_stack=4))
+
+
 def _ship_agent_script():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     path = os.path.join(root, "scripts", "ship_agent.py")

@@ -47,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="continue from the newest checkpoint in --out")
     parser.add_argument("--init-from", metavar="DIR",
                         help="start a new run from the newest checkpoint of this run or agent folder "
-                             "(a standard agent into a hybrid preset too: see TrainConfig.init_from) "
+                             "(a standard agent into a hybrid preset, a step-timing agent into its preset "
+                             "without the timing: see TrainConfig.init_from) "
                              "(default: a fresh initialisation)")
     parser.add_argument("--distributed", action="store_true",
                         help="call jax.distributed.initialize() first (multi-host; JAX_* env vars)")

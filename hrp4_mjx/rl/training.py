@@ -92,8 +92,9 @@ class TrainConfig:
     # a run or agent folder whose newest checkpoint starts this run (a new run only; --resume
     # restores the run's own): hidden layers, value network and observation normaliser
     # copied, the action layer's Gaussian columns copied; a standard agent into a hybrid
-    # adds the gate's column (zero weights, bias init_gate_logit with action_layer_bias).
-    # See init_params_from.
+    # adds the gate's column (zero weights, bias init_gate_logit with action_layer_bias);
+    # a step-timing agent into its preset without the timing drops the timing's
+    # observation entries and columns. See init_params_from.
     init_from: str | None = None
     init_gate_logit: float = 0.0  # p(act) at the start = sigmoid(this) (needs action_layer_bias)
     num_evals: int = 10  # also the checkpoint interval
@@ -468,14 +469,24 @@ def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
     `cfg` taken from the newest checkpoint of `source_dir` (a run or agent folder).
 
     The observation must be the same (size and normalisation) and so must the continuous
-    action (its size); hidden layers, the value network and the normaliser's statistics
+    action (its entries); hidden layers, the value network and the normaliser's statistics
     are copied as they are. The action layer's Gaussian columns [loc, scale_raw] are
     copied; where this run's policy has a gate and the source has none (a standard agent
     into a hybrid), the gate's column gets zero weights and, with action_layer_bias, the
     bias cfg.init_gate_logit, so that the hybrid starts as the source agent acting with
-    p(act) = sigmoid(init_gate_logit) everywhere. ValueError, starting "init_from", names
-    what does not match."""
-    from hrp4_mjx.rl.env import FootstepEnv
+    p(act) = sigmoid(init_gate_logit) everywhere.
+
+    A source with the step-timing action into a run without it (approach3_timing into the
+    report's approach3): the timing's observation entries (0 in a run that never changes a
+    swing) are dropped from every frame, their normalised value at 0 folded into the first
+    layers' biases, and the timing's loc and scale columns dropped, so the new run starts as
+    the source agent would walk with its timing held at the nominal one.
+
+    ValueError, starting "init_from", names what does not match."""
+    import numpy as np
+
+    from hrp4_mjx.rl.env import FootstepEnv, action_layout
+    from hrp4_mjx.rl.observation import observation_layout
 
     where = f"init_from {source_dir!r}"
     try:
@@ -484,38 +495,84 @@ def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
             src_train = json.load(f)["train"]
     except (OSError, ValueError, KeyError) as e:
         raise ValueError(f"{where}: cannot load its newest checkpoint ({type(e).__name__}: {e})") from None
-    src, dst = FootstepEnv.sizes_only(src_cfg), FootstepEnv.sizes_only(env_cfg)
-    if src["observation_size"] != dst["observation_size"]:
-        raise ValueError(f"{where}: its observation has {src['observation_size']} entries and this run's "
-                         f"{dst['observation_size']} (frame_stack, the observation's flags and the "
+    drop_timing = bool(src_cfg.action.step_timing_bound) and not env_cfg.action.step_timing_bound
+    src_layout, dst_layout = observation_layout(src_cfg), observation_layout(env_cfg)
+    # the source's observation entries, in this run's order (all of them unless drop_timing)
+    keep_obs = np.arange(src_layout.size)
+    if drop_timing and dataclasses.replace(
+            src_layout, fields=tuple(f for f in src_layout.fields if f[0] != "step_timing")) == dst_layout:
+        keep_obs = np.concatenate([np.arange(src_layout.size)[src_layout.slice(name, frame)]
+                                   for frame in range(dst_layout.frame_stack) for name in dst_layout.names])
+    if len(keep_obs) != dst_layout.size:
+        raise ValueError(f"{where}: its observation has {src_layout.size} entries and this run's "
+                         f"{dst_layout.size} (frame_stack, the observation's flags and the "
                          "step-timing action must match)")
     src_normalize = bool(src_train.get("normalize_observations", True))
     if src_normalize != cfg.normalize_observations:
         raise ValueError(f"{where}: normalize_observations differs ({src_normalize} there, "
                          f"{cfg.normalize_observations} here)")
-    n_src = src["action_size"] - int(src_cfg.action.gate)
-    n_dst = dst["action_size"] - int(env_cfg.action.gate)
-    if n_src != n_dst:
-        raise ValueError(f"{where}: its continuous action has {n_src} entries and this run's {n_dst} "
-                         "(the preset's displacement, xi and step-timing entries must match)")
+
+    def continuous(c):
+        return [name for name in action_layout(c) if name != "gate"]
+
+    src_cont, dst_cont = continuous(src_cfg), continuous(env_cfg)
+    if [n for n in src_cont if not (drop_timing and n == "timing")] != dst_cont:
+        raise ValueError(f"{where}: its continuous action has {len(src_cont)} entries and this run's "
+                         f"{len(dst_cont)} ({src_cont} there, {dst_cont} here: the preset's "
+                         "displacement, xi and step-timing entries must match)")
+    # the source's action-layer columns that become this run's [loc..., scale_raw...]
+    gauss_cols = [src_cont.index(n) for n in dst_cont]
+    gauss_cols = gauss_cols + [len(src_cont) + i for i in gauss_cols]
+    normalizer, folded = src_params[0], ()
+    if len(keep_obs) != src_layout.size:
+        dropped = np.setdiff1d(np.arange(src_layout.size), keep_obs)
+        zero = np.zeros(len(dropped))
+        if src_normalize:  # what a 0 of a dropped entry is after normalisation
+            zero = -np.asarray(normalizer.mean)[dropped] / np.asarray(normalizer.std)[dropped]
+        # brax keeps the statistics (of the observation's size) with or without normalisation
+        normalizer = normalizer.replace(**{k: jax.numpy.asarray(np.asarray(getattr(normalizer, k))[keep_obs])
+                                           for k in ("mean", "std", "summed_variance")})
+        folded = (dropped, zero)
+    sizes = FootstepEnv.sizes_only(env_cfg)
     nets = network_factory(env_cfg, action_layer_bias=cfg.action_layer_bias)(
-        dst["observation_size"], dst["action_size"])
+        sizes["observation_size"], sizes["action_size"])
     fresh = nets.policy_network.init(jax.random.PRNGKey(cfg.seed))
-    policy = _copy_policy(src_params[1], fresh, 2 * n_dst, src_cfg.action.gate, env_cfg.action.gate,
-                          cfg.init_gate_logit, where)
-    return (src_params[0], policy, src_params[2]), src_step
+    policy = _copy_policy(src_params[1], fresh, gauss_cols, src_cfg.action.gate, env_cfg.action.gate,
+                          cfg.init_gate_logit, keep_obs, folded, where)
+    value = _drop_inputs(src_params[2], keep_obs, folded)
+    return (normalizer, policy, value), src_step
 
 
-def _copy_policy(src, fresh, n_gauss: int, src_gate: bool, dst_gate: bool, gate_logit: float, where: str):
-    """`fresh` (this run's initial policy params, the tree brax's optimiser state is built
-    on) with the values of `src` (see init_params_from); n_gauss = 2 x continuous dims."""
+def _drop_inputs(net, keep_obs, folded):
+    """`net`'s params with its first layer reading only the inputs keep_obs; folded is
+    () or (dropped indices, their constant normalised value), added to the first bias."""
     import numpy as np
 
+    if not len(folded):
+        return net
+    first = {k: np.asarray(v) for k, v in net["params"]["hidden_0"].items()}
+    dropped, value = folded
+    first = {"kernel": first["kernel"][keep_obs],
+             "bias": first["bias"] + value.astype(first["kernel"].dtype) @ first["kernel"][dropped]}
+    return {**net, "params": {**net["params"],
+                              "hidden_0": {k: jax.numpy.asarray(v) for k, v in first.items()}}}
+
+
+def _copy_policy(src, fresh, gauss_cols, src_gate: bool, dst_gate: bool, gate_logit: float,
+                 keep_obs, folded, where: str):
+    """`fresh` (this run's initial policy params, the tree brax's optimiser state is built
+    on) with the values of `src` (see init_params_from); gauss_cols: the source's
+    action-layer columns of this run's [loc..., scale_raw...]; keep_obs, folded: see
+    _drop_inputs."""
+    import numpy as np
+
+    src = _drop_inputs(src, keep_obs, folded)
     src_layers, dst_layers = src["params"], fresh["params"]
     if sorted(src_layers) != sorted(dst_layers):
         raise ValueError(f"{where}: its policy has layers {sorted(src_layers)}, "
                          f"this run's {sorted(dst_layers)}")
     last = f"hidden_{len(dst_layers) - 1}"
+    n_gauss = len(gauss_cols)
     out = {}
     for name, layer in dst_layers.items():
         s = {k: np.asarray(v) for k, v in src_layers[name].items()}
@@ -530,14 +587,15 @@ def _copy_policy(src, fresh, n_gauss: int, src_gate: bool, dst_gate: bool, gate_
         if "bias" in s and "bias" not in d and np.any(s["bias"]):
             raise ValueError(f"{where}: its action layer has a bias and this run's none "
                              "(set action_layer_bias=True)")
-        keep = n_gauss + int(src_gate and dst_gate)  # the columns both layers have: [loc, scale_raw(, gate)]
+        # the columns both layers have: [loc, scale_raw(, gate)], the gate last in both
+        cols = list(gauss_cols) + ([s["kernel"].shape[1] - 1] if src_gate and dst_gate else [])
         kernel = np.zeros_like(d["kernel"])
-        kernel[:, :keep] = s["kernel"][:, :keep]
+        kernel[:, :len(cols)] = s["kernel"][:, cols]
         new = {"kernel": kernel}
         if "bias" in d:
             bias = np.zeros_like(d["bias"])
             if "bias" in s:
-                bias[:keep] = s["bias"][:keep]
+                bias[:len(cols)] = s["bias"][cols]
             if dst_gate and not src_gate:
                 bias[n_gauss] = gate_logit
             new["bias"] = bias
