@@ -276,20 +276,26 @@ def test_init_from_a_shipped_agent_keeps_its_outputs_and_refuses_mismatches():
         training.init_params_from(os.path.dirname(agent), cfg, env_cfg)
 
 
-def test_init_from_a_timing_agent_into_approach3_drops_the_timing_exactly():
-    """The shipped step-timing agent into the report's approach 3: on observations drawn
+@pytest.mark.parametrize("agent_name, preset, kept_columns", [
+    ("approach3_timing_mix", "approach3", [0, 1, 2, 4, 5, 6]),  # timing: loc 3, scale 7
+    ("hybrid_timing", "hybrid", [0, 1, 2, 4, 5, 6, 8]),  # and the gate's logit, 8 -> 6
+])
+def test_init_from_a_timing_agent_into_its_preset_drops_the_timing_exactly(agent_name, preset, kept_columns):
+    """A shipped step-timing agent into the report's preset: on observations drawn
     from the agent's own statistics, with the timing entries at 0 (what approach 3 sees:
-    it never changes a swing), the new policy's dx, dy, dtheta loc and scale and its value
-    equal the agent's; the timing entries did matter to the agent (so dropping them
-    without folding their normalised zero into the biases would fail this)."""
+    it never changes a swing), the new policy's dx, dy, dtheta loc and scale (and the
+    hybrid's gate logit) and its value equal the agent's; the timing entries did matter
+    to the agent (so dropping them without folding their normalised zero into the biases
+    would fail this)."""
     from brax.training.acme import running_statistics
 
     from hrp4_mjx.rl.env import FootstepEnv
     from hrp4_mjx.rl.observation import observation_layout
 
-    agent = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                         "agents", "approach3_timing_mix")
-    cfg = training.TrainConfig(preset="approach3", env_overrides=(("frame_stack", 4),), init_from=agent)
+    agent = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "agents", agent_name)
+    gated = preset == "hybrid"
+    cfg = training.TrainConfig(preset=preset, env_overrides=(("frame_stack", 4),), init_from=agent,
+                               action_layer_bias=gated)
     env_cfg = cfg.env_config()
     params, _ = training.init_params_from(agent, cfg, env_cfg)
     src_cfg, src_nets, src_params, _ = training.load_networks(agent)
@@ -302,11 +308,14 @@ def test_init_from_a_timing_agent_into_approach3_drops_the_timing_exactly():
         timing[src_layout.slice("step_timing", frame)] = True
     obs[:, timing] = 0.0
     np.testing.assert_array_equal(np.asarray(params[0].mean), mean[~timing])
-    nets = training.network_factory(env_cfg)(FootstepEnv.sizes_only(env_cfg)["observation_size"], 3,
-                                            preprocess_observations_fn=running_statistics.normalize)
+    sizes = FootstepEnv.sizes_only(env_cfg)
+    nets = training.network_factory(env_cfg, action_layer_bias=gated)(
+        sizes["observation_size"], sizes["action_size"],
+        preprocess_observations_fn=running_statistics.normalize)
     want = np.asarray(src_nets.policy_network.apply(src_params[0], src_params[1], jnp.asarray(obs)))
     got = np.asarray(nets.policy_network.apply(params[0], params[1], jnp.asarray(obs[:, ~timing])))
-    np.testing.assert_allclose(got, want[:, [0, 1, 2, 4, 5, 6]], rtol=1e-5, atol=1e-5)  # timing: 3, 7
+    assert got.shape == (32, len(kept_columns))
+    np.testing.assert_allclose(got, want[:, kept_columns], rtol=1e-5, atol=1e-5)
     value = np.asarray(nets.value_network.apply(params[0], params[2], jnp.asarray(obs[:, ~timing])))
     np.testing.assert_allclose(value, np.asarray(src_nets.value_network.apply(src_params[0], src_params[2],
                                                                               jnp.asarray(obs))),
@@ -315,6 +324,8 @@ def test_init_from_a_timing_agent_into_approach3_drops_the_timing_exactly():
     moved[:, timing] = 0.1
     assert np.abs(np.asarray(src_nets.value_network.apply(src_params[0], src_params[2], jnp.asarray(moved)))
                   - value).max() > 0.1
+    if gated:
+        return
     # dropping the timing leaves dx, dy, dtheta: a learned xi in its place is refused
     with pytest.raises(ValueError, match=r"'timing'\] there, \['dx', 'dy', 'dtheta', 'xi'\] here"):
         training.init_params_from(agent, dataclasses.replace(cfg, preset="approach3_learned_xi"),
