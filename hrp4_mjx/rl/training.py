@@ -523,50 +523,47 @@ def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
     # the source's action-layer columns that become this run's [loc..., scale_raw...]
     gauss_cols = [src_cont.index(n) for n in dst_cont]
     gauss_cols = gauss_cols + [len(src_cont) + i for i in gauss_cols]
-    normalizer, folded = src_params[0], ()
+    normalizer = src_params[0]
+    # the normalised value of each dropped input at 0 (0 for the kept ones), folded into the
+    # first layers' biases by _drop_inputs
+    dropped_at_zero = np.zeros(src_layout.size, np.float32)
     if len(keep_obs) != src_layout.size:
         dropped = np.setdiff1d(np.arange(src_layout.size), keep_obs)
-        zero = np.zeros(len(dropped))
-        if src_normalize:  # what a 0 of a dropped entry is after normalisation
-            zero = -np.asarray(normalizer.mean)[dropped] / np.asarray(normalizer.std)[dropped]
+        if src_normalize:
+            mean, std = np.asarray(normalizer.mean), np.asarray(normalizer.std)
+            dropped_at_zero[dropped] = -mean[dropped] / std[dropped]
         # brax keeps the statistics (of the observation's size) with or without normalisation
         normalizer = normalizer.replace(**{k: jax.numpy.asarray(np.asarray(getattr(normalizer, k))[keep_obs])
                                            for k in ("mean", "std", "summed_variance")})
-        folded = (dropped, zero)
     sizes = FootstepEnv.sizes_only(env_cfg)
     nets = network_factory(env_cfg, action_layer_bias=cfg.action_layer_bias)(
         sizes["observation_size"], sizes["action_size"])
     fresh = nets.policy_network.init(jax.random.PRNGKey(cfg.seed))
-    policy = _copy_policy(src_params[1], fresh, gauss_cols, src_cfg.action.gate, env_cfg.action.gate,
-                          cfg.init_gate_logit, keep_obs, folded, where)
-    value = _drop_inputs(src_params[2], keep_obs, folded)
+    policy = _copy_policy(_drop_inputs(src_params[1], keep_obs, dropped_at_zero), fresh, gauss_cols,
+                          src_cfg.action.gate, env_cfg.action.gate, cfg.init_gate_logit, where)
+    value = _drop_inputs(src_params[2], keep_obs, dropped_at_zero)
     return (normalizer, policy, value), src_step
 
 
-def _drop_inputs(net, keep_obs, folded):
-    """`net`'s params with its first layer reading only the inputs keep_obs; folded is
-    () or (dropped indices, their constant normalised value), added to the first bias."""
+def _drop_inputs(net, keep_obs, dropped_at_zero):
+    """`net`'s params with its first layer reading only the inputs keep_obs, the others
+    held at their normalised value dropped_at_zero (0 for kept inputs) through its bias."""
     import numpy as np
 
-    if not len(folded):
-        return net
     first = {k: np.asarray(v) for k, v in net["params"]["hidden_0"].items()}
-    dropped, value = folded
-    first = {"kernel": first["kernel"][keep_obs],
-             "bias": first["bias"] + value.astype(first["kernel"].dtype) @ first["kernel"][dropped]}
+    if len(keep_obs) == first["kernel"].shape[0]:
+        return net
+    first = {"kernel": first["kernel"][keep_obs], "bias": first["bias"] + dropped_at_zero @ first["kernel"]}
     return {**net, "params": {**net["params"],
                               "hidden_0": {k: jax.numpy.asarray(v) for k, v in first.items()}}}
 
 
-def _copy_policy(src, fresh, gauss_cols, src_gate: bool, dst_gate: bool, gate_logit: float,
-                 keep_obs, folded, where: str):
+def _copy_policy(src, fresh, gauss_cols, src_gate: bool, dst_gate: bool, gate_logit: float, where: str):
     """`fresh` (this run's initial policy params, the tree brax's optimiser state is built
-    on) with the values of `src` (see init_params_from); gauss_cols: the source's
-    action-layer columns of this run's [loc..., scale_raw...]; keep_obs, folded: see
-    _drop_inputs."""
+    on) with the values of `src` (see init_params_from; its inputs already this run's);
+    gauss_cols: the source's action-layer columns of this run's [loc..., scale_raw...]."""
     import numpy as np
 
-    src = _drop_inputs(src, keep_obs, folded)
     src_layers, dst_layers = src["params"], fresh["params"]
     if sorted(src_layers) != sorted(dst_layers):
         raise ValueError(f"{where}: its policy has layers {sorted(src_layers)}, "
