@@ -8,7 +8,9 @@
 # Usage: scripts/gpu_train_chain.sh [budget_s] [deadline_s]
 # Env: PRESETS (default "approach3 hybrid"; an entry "label=preset" names its run folder
 #   label, so one preset can train twice), RUN_SETS_<label> ("key=value ..." passed to that
-#   run only, after the profile's), IN (default .gpu_in/runs), NUM_ENVS (4096),
+#   run only, after the profile's), INIT_FROM_<label> (a run or agent folder a fresh run of
+#   that label starts from, `--init-from`; ignored when the run is resumed), IN (default
+#   .gpu_in/runs), NUM_ENVS (4096),
 #   PROFILE (a file of key=value lines passed to every training as --set; default
 #   scripts/train_profile_sim3_family.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256),
 #   EVAL_NOMINAL (1: the nominal controller is evaluated on the same scenarios beside the
@@ -43,13 +45,16 @@ for item in $PRESETS; do
   EXTRA=()  # RUN_SETS_<label>: "key=value ..." for this run only, after the profile's
   extra_var="RUN_SETS_$name"
   for kv in ${!extra_var:-}; do EXTRA+=(--set "$kv"); done
-  RESUME=()
+  START=()
+  init_var="INIT_FROM_$name"
   if [ -d "$IN/$name/checkpoints" ]; then
-    cp -r "$IN/$name" "$W/runs/$name" && RESUME=(--resume)
+    cp -r "$IN/$name" "$W/runs/$name" && START=(--resume)
+  elif [ -n "${!init_var:-}" ]; then
+    START=(--init-from "${!init_var}")  # a fresh run: started from a trained agent
   fi
   launch "train_$name" python3 -m train --preset "$preset" \
     --out "$W/runs/$name" --num-envs "$NUM_ENVS" --timesteps 200000000 \
-    --set "max_train_s=$BUDGET" "${SETS[@]}" ${EXTRA[@]+"${EXTRA[@]}"} ${RESUME[@]+"${RESUME[@]}"}
+    --set "max_train_s=$BUDGET" "${SETS[@]}" ${EXTRA[@]+"${EXTRA[@]}"} ${START[@]+"${START[@]}"}
 done
 wait "${PIDS[@]}"
 echo "training done after $(( $(date +%s) - T0 )) s"
