@@ -36,7 +36,8 @@ while read -r kv; do
   case "$kv" in ''|'#'*) continue ;; esac
   SETS+=(--set "$kv")
 done < "$PROFILE"
-# hard cap: the budget is checked at checkpoint intervals, so a run may overrun it by one
+# hard cap: a run stops at the last checkpoint before its budget (an interval longer than
+# the one before it may still carry it past), so 60 s over it is a margin, not a stop
 LIMIT=$((BUDGET + 60))
 RUNS=()
 for item in $PRESETS; do

@@ -51,8 +51,9 @@ rm -rf "$W"  # a warm machine keeps /tmp: never mix in an earlier call's runs
 mkdir -p "$OUT" "$W/runs" "$W/logs"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null | tee "$OUT/gpu.txt"
-# the budget is checked at interval ends, so a run stops up to one interval
-# (TIMESTEPS / (NUM_EVALS - 1) steps, rounded up to PPO steps) past it; the hard cap leaves the evaluations at least 120 s of the deadline
+# the budget is checked at interval ends (TIMESTEPS / (NUM_EVALS - 1) steps, rounded up to
+# PPO steps): a run stops at the last one before it, unless an interval runs longer than the
+# one before; the hard cap leaves the evaluations at least 120 s of the deadline
 CAP=$((BUDGET + 90))
 [ $CAP -gt $((DEADLINE - 120)) ] && CAP=$((DEADLINE - 120))
 for name in approach3 hybrid; do

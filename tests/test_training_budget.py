@@ -1,5 +1,6 @@
 """Training under a wall-clock budget (TrainConfig.max_train_s): tiny PPO runs on the CPU
-that stop at the first evaluation past the budget, with and without brax's evaluations.
+that stop at the budget, with and without brax's evaluations, and the logger's stopping
+rule on a fake clock.
 A module of its own so that its runs compile on the other test worker (test_training.py
 is the suite's longest module)."""
 
@@ -45,6 +46,27 @@ def test_without_evaluations_the_run_checkpoints_and_stops_on_budget(tmp_path):
     assert not any(k.startswith("eval/") for k in rows[0])
     _, restored = training.load_policy(run)
     np.testing.assert_array_equal(jax.tree.leaves(restored)[0], jax.tree.leaves(params)[0])
+
+
+def test_budget_stops_before_an_interval_that_would_pass_it(tmp_path, monkeypatch):
+    """The budget is a ceiling: with 100 s intervals and a 250 s budget the run stops at the
+    evaluation at 200 s (one more interval would end at 300 s), not at the first one past
+    250 s; training episodes' rows never stop it."""
+    clock = [1000.0]
+    monkeypatch.setattr(training.time, "time", lambda: clock[0])
+    log = training._Logger(str(tmp_path), total_steps=10_000, step_offset=0, verbose=False,
+                           max_train_s=250.0)
+    try:
+        clock[0] = 1100.0
+        log(1000, {"eval/episode_reward": 1.0})  # 100 s + 100 s < 250 s: goes on
+        clock[0] = 1150.0
+        log(1500, {"episode/length": 5.0})  # a training row: never the stopping point
+        clock[0] = 1200.0
+        with pytest.raises(training.TimeBudgetReached) as stop:
+            log(2000, {"eval/episode_reward": 1.0})  # 200 s + 100 s >= 250 s
+        assert stop.value.args == (2000,)
+    finally:
+        log.close()
 
 
 def test_bad_time_budget_is_rejected():

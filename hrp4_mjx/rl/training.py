@@ -228,13 +228,17 @@ def append_csv_row(path: str, row: dict) -> None:
 
 
 class TimeBudgetReached(Exception):
-    """Raised by the logger at the first evaluation past TrainConfig.max_train_s."""
+    """Raised by the logger at the last evaluation before TrainConfig.max_train_s: the
+    first whose next interval, as long as this one, would end past it."""
 
 
 class _Logger:
     """metrics.csv (evaluations), train_metrics.csv (training episodes), TensorBoard, and a
     progress line with ETA. With `max_train_s`, raises TimeBudgetReached at the first
-    evaluation past it (brax calls policy_params_fn, our checkpoint, before progress_fn)."""
+    evaluation from which one more interval as long as the last would end past it (brax
+    calls policy_params_fn, our checkpoint, before progress_fn), so that the budget is a
+    ceiling: a caller that kills the run a little after max_train_s (a GPU call's time
+    limit) finds its summary written and its last checkpoint the one it stopped at."""
 
     def __init__(self, run_dir: str, total_steps: int, step_offset: int, verbose: bool = True,
                  max_train_s: float | None = None):
@@ -275,7 +279,10 @@ class _Logger:
             return
         if self.verbose:
             self._print_progress(now, step, rate, row)
-        if self.max_train_s is not None and now - self.t0 >= self.max_train_s and step > self.offset:
+        # the next interval is taken to be as long as this one (the first, with its compiles,
+        # is longer: the prediction errs towards stopping early)
+        if (self.max_train_s is not None and step > self.offset
+                and (now - self.t0) + (now - last_t) >= self.max_train_s):
             raise TimeBudgetReached(step)
 
     def close(self):
