@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The stages of one GPU session, in order, started in the background by
 # scripts/gpu_session.sh (read that first). Every stage is cut at its own limit, so the
-# pipeline ends within about BENCH_S + BENCH_BASE_S + CHAIN_S + BENCH_ENV_S seconds; `$S/stages` logs
+# pipeline ends within about BENCH_S + BENCH_BASE_S + CHAIN_S + BENCH_ENV_S seconds (0 skips a stage); `$S/stages` logs
 # when each began, `$S/done` marks the end.
 #   1. `eval bench` (the control tick vs batch size, raw mjx.step beside it) on the idle card,
 #      then, for BENCH_BASE_S > 0 s, the same at BENCH_BASE_ENVS with BENCH_BASE_FLAGS (the
@@ -25,18 +25,23 @@ BENCH_BASE_ENVS=${BENCH_BASE_ENVS:-16384}
 BENCH_BASE_FLAGS=${BENCH_BASE_FLAGS:---mpc-admm-coords input}
 export XLA_PYTHON_CLIENT_PREALLOCATE=false JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache PYTHONUNBUFFERED=1
 stage() { echo "$(date +%s) $*" | tee -a "$S/stages"; }
-stage bench
-timeout "$BENCH_S" python3 -m eval bench --num-envs "$BENCH_ENVS" --ticks 200 --out "$S/bench" \
-  > "$S/bench.log" 2>&1
+# BENCH_S=0 / BENCH_ENV_S=0 skip a benchmark (`timeout 0` would run it without a limit)
+if [ "$BENCH_S" -gt 0 ]; then
+  stage bench
+  timeout "$BENCH_S" python3 -m eval bench --num-envs "$BENCH_ENVS" --ticks 200 --out "$S/bench" \
+    > "$S/bench.log" 2>&1
+fi
 if [ "$BENCH_BASE_S" -gt 0 ]; then
   stage bench-baseline
   # shellcheck disable=SC2086  # the flags are words
   timeout "$BENCH_BASE_S" python3 -m eval bench --num-envs "$BENCH_BASE_ENVS" --ticks 200 $BENCH_BASE_FLAGS \
     --out "$S/bench_baseline" > "$S/bench_baseline.log" 2>&1
 fi
-stage bench-env
-timeout "$BENCH_ENV_S" python3 -m eval bench-env --num-envs "$BENCH_ENV_ENVS" --agent-steps 50 --out "$S/bench_env" \
-  > "$S/bench_env.log" 2>&1
+if [ "$BENCH_ENV_S" -gt 0 ]; then
+  stage bench-env
+  timeout "$BENCH_ENV_S" python3 -m eval bench-env --num-envs "$BENCH_ENV_ENVS" --agent-steps 50 --out "$S/bench_env" \
+    > "$S/bench_env.log" 2>&1
+fi
 if [ "$CHAIN_S" -gt 0 ]; then  # CHAIN_S=0: the benchmarks only
   stage train
   OUT="$S/chain_out" WORK="$S" EVAL_NOMINAL=${EVAL_NOMINAL:-1} timeout "$((CHAIN_S + 30))" \
