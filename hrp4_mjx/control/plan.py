@@ -56,6 +56,11 @@ NAMED_PLANS: dict[str, list[tuple[float, float, float]]] = {
     "backward": [(-0.1, 0.0, 0.0)] * 15,
     "left_right": [(0.0, 0.1, 0.0)] * 15 + [(0.0, -0.1, 0.0)] * 15,
     "right_left": [(0.0, -0.1, 0.0)] * 15 + [(0.0, 0.1, 0.0)] * 15,
+    # changes of walking direction for training, neither of them Sim 4's (forward, then to
+    # the left): forward then to the right (its mirror image), and to the left then forward
+    # (its reverse order)
+    "forward_right": [(0.1, 0.0, 0.0)] * 15 + [(0.0, -0.1, 0.0)] * 15,
+    "left_forward": [(0.0, 0.1, 0.0)] * 15 + [(0.1, 0.0, 0.0)] * 15,
     "validation": [(0.15, 0.0, 0.0)] * 15 + [(0.0, 0.1, 0.0)] * 15,  # Sim 4; not for training
     "diagonal": [(0.12, 0.05, 0.0)] * 20,  # not for training
     "sine": _REFERENCE + [(0.0, 0.0, 0.0)] * 10,  # not for training
