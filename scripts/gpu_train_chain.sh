@@ -14,7 +14,9 @@
 #   PROFILE (a file of key=value lines passed to every training as --set; default
 #   scripts/train_profile_sim3_family.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256),
 #   EVAL_NOMINAL (1: the nominal controller is evaluated on the same scenarios beside the
-#   agents, on the same card; default 0).
+#   agents, on the same card; default 0), EVAL_PUSH_FORCES (forces, as sweep-push's --forces:
+#   every agent's push ring, EVAL_PUSH_EPISODES (32) episodes per direction and force, 8
+#   directions; default none).
 set -u
 BUDGET=${1:-450}
 DEADLINE=${2:-560}
@@ -25,6 +27,8 @@ PROFILE=${PROFILE:-scripts/train_profile_sim3_family.txt}
 EVAL_SCENARIOS=${EVAL_SCENARIOS:-}
 EVAL_EPISODES=${EVAL_EPISODES:-256}
 EVAL_NOMINAL=${EVAL_NOMINAL:-0}
+EVAL_PUSH_FORCES=${EVAL_PUSH_FORCES:-}
+EVAL_PUSH_EPISODES=${EVAL_PUSH_EPISODES:-32}
 OUT=${OUT:-/tmp/out}
 T0=$(date +%s)
 left() { echo $((DEADLINE - ($(date +%s) - T0))); }
@@ -63,9 +67,13 @@ echo "training done after $(( $(date +%s) - T0 )) s"
 tar -czf "$OUT/runs.tgz" -C "$W" runs
 PIDS=()
 T=$(left)
-if [ -n "$EVAL_SCENARIOS" ] && [ "$T" -gt 60 ]; then
+if { [ -n "$EVAL_SCENARIOS" ] || [ -n "$EVAL_PUSH_FORCES" ]; } && [ "$T" -gt 60 ]; then
   LIMIT=$T
   for name in "${RUNS[@]}"; do
+    if [ -n "$EVAL_PUSH_FORCES" ]; then
+      launch "eval_push_$name" python3 -m eval sweep-push --checkpoint "$W/runs/$name" \
+        --forces "$EVAL_PUSH_FORCES" --episodes "$EVAL_PUSH_EPISODES" --out "$W/evals/push_$name"
+    fi
     for s in $EVAL_SCENARIOS; do
       launch "eval_${s}_$name" python3 -m eval scenario --checkpoint "$W/runs/$name" --scenario "$s" \
         --episodes "$EVAL_EPISODES" --out "$W/evals/${s}_$name"
