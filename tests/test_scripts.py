@@ -44,3 +44,44 @@ def test_session_driver_start_refuses_a_session_under_way(tmp_path):
     assert out.returncode == 2
     assert "already under way" in out.stderr
     assert sorted(os.listdir(tmp_path / "session")) == ["started"]
+
+
+def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
+    """gpu_train_chain.sh with `python3` replaced by a recorder: a run folder under IN is
+    resumed, another run starts from INIT_FROM, each gets its own RUN_SETS after the
+    profile's, and every agent is evaluated on EVAL_SCENARIOS and on the push ring."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    log = tmp_path / "calls.log"
+    fake = bin_dir / "python3"
+    fake.write_text(f'#!/usr/bin/env bash\necho "$*" >> {log}\n')
+    fake.chmod(0o755)
+    (tmp_path / "in" / "h5" / "checkpoints").mkdir(parents=True)
+    profile = tmp_path / "profile.txt"
+    profile.write_text("# a comment\nflat_fraction=0.25\n\nlearning_rate=3e-4\n")
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "WORK": str(tmp_path / "work"),
+           "OUT": str(tmp_path / "out"), "IN": str(tmp_path / "in"), "PROFILE": str(profile),
+           "PRESETS": "h5=hybrid a3=approach3", "NUM_ENVS": "64",
+           "RUN_SETS_h5": "gate_open_cost=5.0", "INIT_FROM_a3": "agents/approach3",
+           "EVAL_SCENARIOS": "sim1 sim3_hard", "EVAL_PUSH_FORCES": "300", "EVAL_PUSH_EPISODES": "8"}
+    out = subprocess.run(["bash", os.path.join(REPO, "scripts", "gpu_train_chain.sh"), "5", "600"],
+                         cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    calls = log.read_text().splitlines()
+    runs = str(tmp_path / "work" / "chain" / "runs")
+    train = {c.split("--out ")[1].split()[0]: c for c in calls if c.startswith("-m train")}
+    h5, a3 = train[f"{runs}/h5"], train[f"{runs}/a3"]
+    assert "--preset hybrid" in h5 and h5.endswith("--resume") and "--init-from" not in h5
+    assert "--preset approach3" in a3 and a3.endswith("--init-from agents/approach3")
+    # the profile's settings come first, the run's own after them (the later --set wins)
+    assert "--set flat_fraction=0.25 --set learning_rate=3e-4 --set gate_open_cost=5.0" in h5
+    assert "gate_open_cost" not in a3 and "--num-envs 64" in a3 and "--set max_train_s=5" in a3
+    evals = sorted(c for c in calls if c.startswith("-m eval"))
+    assert len(evals) == 6, evals
+    for name in ("h5", "a3"):
+        assert (f"-m eval sweep-push --checkpoint {runs}/{name} --forces 300 --episodes 8 "
+                f"--out {tmp_path}/work/chain/evals/push_{name}") in evals
+        for s in ("sim1", "sim3_hard"):
+            assert any(c.startswith(f"-m eval scenario --checkpoint {runs}/{name} --scenario {s} "
+                                    "--episodes 256") for c in evals), (name, s)
+    assert {p.name for p in (tmp_path / "out").iterdir()} == {"runs.tgz", "evals.tgz", "logs.tgz"}
