@@ -15,8 +15,9 @@
 #   scripts/train_profile_sim3_family.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256),
 #   EVAL_NOMINAL (1: the nominal controller is evaluated on the same scenarios beside the
 #   agents, on the same card; default 0), EVAL_PUSH_FORCES (forces, as sweep-push's --forces:
-#   every agent's push ring, EVAL_PUSH_EPISODES (32) episodes per direction and force, 8
-#   directions; default none).
+#   every agent's push ring, EVAL_PUSH_EPISODES (5) episodes per direction and force, 8
+#   directions; default none. Episode e is pushed at agent step 40 + e % 5 and the walk is
+#   deterministic, so more than 5 episodes repeat the same 5 cases).
 set -u
 BUDGET=${1:-450}
 DEADLINE=${2:-560}
@@ -28,7 +29,7 @@ EVAL_SCENARIOS=${EVAL_SCENARIOS:-}
 EVAL_EPISODES=${EVAL_EPISODES:-256}
 EVAL_NOMINAL=${EVAL_NOMINAL:-0}
 EVAL_PUSH_FORCES=${EVAL_PUSH_FORCES:-}
-EVAL_PUSH_EPISODES=${EVAL_PUSH_EPISODES:-32}
+EVAL_PUSH_EPISODES=${EVAL_PUSH_EPISODES:-5}
 OUT=${OUT:-/tmp/out}
 T0=$(date +%s)
 left() { echo $((DEADLINE - ($(date +%s) - T0))); }
