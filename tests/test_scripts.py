@@ -85,3 +85,15 @@ def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
             assert any(c.startswith(f"-m eval scenario --checkpoint {runs}/{name} --scenario {s} "
                                     "--episodes 256") for c in evals), (name, s)
     assert {p.name for p in (tmp_path / "out").iterdir()} == {"runs.tgz", "evals.tgz", "logs.tgz"}
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--force", "0", "--direction", "270"], "--force must be > 0 N, got 0.0"),
+    (["--force", "300", "--direction", "270", "--push-step", "-1"], "--push-step must be >= 0, got -1"),
+])
+def test_trace_push_names_a_bad_flag(argv, message):
+    """scripts/trace_push.py refuses a bad flag with its value, before loading anything."""
+    out = subprocess.run(["python", os.path.join(REPO, "scripts", "trace_push.py"), *argv], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert message in out.stderr
