@@ -92,7 +92,7 @@ def _evaluation() -> dict:
     out = {}
     # forced pushes (torso and base) at fixed steps, some strong enough to end the episode
     grid = evaluate.push_sweep_grid([150.0, 450.0], 2, directions=2, push_step=16)
-    cfg = evaluate._sweep_env_config(agent, "straight", max_agent_steps=40)
+    cfg = evaluate.sweep_env_config(agent, "straight", max_agent_steps=40)
     out.update(keep("push_torso", evaluate.run_episodes(cfg, agent, grid.episodes, seed=1, record=2,
                                                         forced_push=grid.forced_push)))
     grid = evaluate.push_sweep_grid([300.0], 2, directions=2, push_step=18, body="base")

@@ -38,9 +38,7 @@ def main(argv=None) -> None:
     push = ForcedPush(step=np.array([args.push_step], np.int32),
                       force=np.array([[args.force * math.cos(a), args.force * math.sin(a), 0.0]], np.float32),
                       body=PUSH_BODIES["torso"])
-    # the polygon's episodes: flat floor, no random pushes (evaluate.sweep_push's config)
-    cfg = evaluate.agent_env_config(agent, eval_plan="straight", disturbances=True, push_probability=0.0,
-                                    curriculum=False, fixed_slope_x=0.0, fixed_slope_y=0.0)
+    cfg = evaluate.sweep_env_config(agent, "straight")  # the polygon's episodes
     res = evaluate.run_episodes(cfg, agent, 1, seed=0, record=1, forced_push=push)
     reasons = [r for r in evaluate.REASONS if res[f"reason/{r}"][0] > 0]
     print(f"{agent.name}: {args.force:g} N toward {args.direction:g} deg at agent step {args.push_step}: "

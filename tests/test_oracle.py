@@ -36,7 +36,7 @@ def searched(grid):
 
 def test_candidate0_is_the_nominal_episode(grid, searched):
     _, _, res = searched
-    cfg = evaluate._sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=STEPS)
+    cfg = evaluate.sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=STEPS)
     nom = evaluate.run_episodes(cfg, evaluate.nominal_agent(), grid.episodes, seed=0, record=0,
                                 forced_push=grid.forced_push)
     success, steps, reasons = oracle._outcomes(nom)
@@ -127,7 +127,7 @@ def test_search_bookkeeping_with_a_fake_simulator(monkeypatch):
 
     monkeypatch.setattr(evaluate, "run_episodes", fake_run_episodes)
     monkeypatch.setattr(oracle, "horizon_steps", lambda env: horizon)
-    cfg = evaluate._sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=horizon)
+    cfg = evaluate.sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=horizon)
     slopes = np.arange(2 * episodes, dtype=np.float32).reshape(episodes, 2) / 100
     search = SearchConfig(candidates=3, rounds=3, batch=4, strategy="smooth")
     res = oracle.run_oracle(cfg, episodes, search=search, slopes=slopes)

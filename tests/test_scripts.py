@@ -4,6 +4,7 @@ refuses a bad mode and a `wait` with no session under way, before it touches any
 import glob
 import os
 import subprocess
+import sys
 
 import pytest
 
@@ -93,7 +94,7 @@ def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
 ])
 def test_trace_push_names_a_bad_flag(argv, message):
     """scripts/trace_push.py refuses a bad flag with its value, before loading anything."""
-    out = subprocess.run(["python", os.path.join(REPO, "scripts", "trace_push.py"), *argv], cwd=REPO,
+    out = subprocess.run([sys.executable, os.path.join(REPO, "scripts", "trace_push.py"), *argv], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert message in out.stderr

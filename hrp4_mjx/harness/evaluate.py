@@ -153,7 +153,7 @@ def agent_env_config(agent: Agent, **overrides) -> EnvConfig:
     return make_env_config(None, **{**mine, **overrides})
 
 
-def _sweep_env_config(agent: Agent, plan: str, **overrides) -> EnvConfig:
+def sweep_env_config(agent: Agent, plan: str, **overrides) -> EnvConfig:
     """A sweep's episodes: flat floor (each episode's slope or push set per episode), no
     random pushes, no curriculum."""
     return agent_env_config(agent, **{"eval_plan": plan, "disturbances": True, "push_probability": 0.0,
@@ -568,7 +568,7 @@ def sweep_slope(agent: Agent, angles_deg, episodes_per_point: int, plan: str = "
     """Maximum supported slope per direction (report Figs. 22-23), no pushes: every grid
     point (direction x angle) x episodes runs in ONE batch."""
     grid = slope_sweep_grid(angles_deg, episodes_per_point, directions)
-    cfg = _sweep_env_config(agent, plan, **overrides)
+    cfg = sweep_env_config(agent, plan, **overrides)
     res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, slopes=grid.slopes, log=log)
     table, limits = grid.tables(res["success"])
     return {"kind": "slope", "agent": agent.name, "plan": plan, "unit": "deg", "table": table,
@@ -585,7 +585,7 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
     the episodes of a point differ by WHEN they are pushed: episode e at agent step
     push_step + e % 5, a spread over the phases of half a step."""
     grid = push_sweep_grid(forces_n, episodes_per_point, directions, push_step, body)
-    cfg = _sweep_env_config(agent, plan, **overrides)
+    cfg = sweep_env_config(agent, plan, **overrides)
     res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, forced_push=grid.forced_push, log=log)
     table, limits = grid.tables(res["success"])
     return {"kind": "push", "agent": agent.name, "plan": plan, **grid.meta, "unit": "N", "table": table,
@@ -593,6 +593,7 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
             "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
 
 
-__all__ = ["Agent", "nominal_agent", "load_agent", "agent_env_config", "run_episodes", "run_scenario",
+__all__ = ["Agent", "nominal_agent", "load_agent", "agent_env_config", "sweep_env_config", "run_episodes",
+           "run_scenario",
            "summarize", "sweep_slope", "sweep_push", "wilson_interval", "slope_for_direction", "episode_keys",
            "SweepGrid", "slope_sweep_grid", "push_sweep_grid"]

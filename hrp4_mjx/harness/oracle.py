@@ -297,7 +297,7 @@ def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0
     `sweep_push` run). The two sweeps have `sweep_<kind>`'s shape (table, limits all /
     any per direction): the nominal's from candidate 0, the oracle's from its best."""
     search = search or SearchConfig()
-    cfg = evaluate._sweep_env_config(evaluate.nominal_agent(approach), plan, **overrides)
+    cfg = evaluate.sweep_env_config(evaluate.nominal_agent(approach), plan, **overrides)
     res = run_oracle(cfg, grid.episodes, seed=seed, search=search, slopes=grid.slopes,
                      forced_push=grid.forced_push, log=log)
     sweeps = []
