@@ -395,6 +395,45 @@ def test_flat_fraction_zeroes_that_share_of_slopes_and_leaves_the_other_draws_al
         make_env_config(flat_fraction=1.5)
 
 
+def test_flat_floor_pushes_have_their_own_range_and_rate():
+    """flat_push_*: a flat floor's pushes start at flat_push_probability with magnitudes in
+    the flat range (scaled by the level as the other range is); a sloped floor's keep
+    push_probability and push_force_min/max; unset, both floors draw alike."""
+    from hrp4_mjx.control import plan as plan_lib
+    from hrp4_mjx.rl import curriculum
+    from hrp4_mjx.rl.env import make_env_spec, quiet_disturbance, sample_push
+
+    cfg = make_env_config("approach3", push_probability=0.0, flat_push_probability=1.0,
+                          flat_push_force_min=400.0, flat_push_force_max=500.0)
+    spec = make_env_spec(cfg)
+    timing = plan_lib.step_timing(spec.init_walker.controller.plan, spec.init_walker.controller.tick)
+    keys = jax.random.split(jax.random.PRNGKey(7), 64)
+    push = lambda spec, slope, level: jax.vmap(lambda k: sample_push(
+        spec, quiet_disturbance(jnp.asarray(slope, jnp.float32)), k, timing, level))(keys)
+    flat = push(spec, [0.0, 0.0], 30)
+    size = np.linalg.norm(np.asarray(flat.push_force), axis=1)
+    assert np.all(np.asarray(flat.push_ticks_left) == 1)  # every flat step starts a push
+    assert np.all((size >= 400.0 - 1e-3) & (size <= 500.0 + 1e-3)) and np.ptp(size) > 50, size
+    half = np.linalg.norm(np.asarray(push(spec, [0.0, 0.0], 15).push_force), axis=1)
+    assert np.all((half >= 200.0 - 1e-3) & (half <= 250.0 + 1e-3)), half  # level 15 of 30: half
+    sloped = push(spec, [0.05, 0.0], 30)  # push_probability 0: no push on a slope
+    assert np.all(np.asarray(sloped.push_ticks_left) == 0) and np.all(np.asarray(sloped.push_force) == 0)
+    lo, hi = curriculum.push_force_range(30, cfg, jnp.asarray(False))
+    assert (float(lo), float(hi)) == (50.0, 150.0)
+    plain = make_env_spec(make_env_config("approach3", push_probability=1.0))
+    for slope in ([0.0, 0.0], [0.05, 0.0]):
+        size = np.linalg.norm(np.asarray(push(plain, slope, 30).push_force), axis=1)
+        assert np.all((size >= 50.0 - 1e-3) & (size <= 150.0 + 1e-3)), size
+    with pytest.raises(ValueError, match=r"flat_push_force_min = 400.0: and flat_push_force_max = None"):
+        make_env_config(flat_push_force_min=400.0)
+    with pytest.raises(ValueError, match=r"flat_push_force_min = 600.0: must be <= flat_push_force_max"):
+        make_env_config(flat_push_force_min=600.0, flat_push_force_max=500.0)
+    with pytest.raises(ValueError, match=r"flat_push_probability = 1.5"):
+        make_env_config(flat_push_probability=1.5)
+    with pytest.raises(ValueError, match=r"flat_push_force_max = -1.0"):
+        make_env_config(flat_push_force_min=0.0, flat_push_force_max=-1.0)
+
+
 def test_step_timing_action_layout_decoding_and_bound():
     """The timing entry sits after xi and before the gate; it is clipped to [-1, 1]; a
     bound that would leave a swing no tick is refused, naming the value."""

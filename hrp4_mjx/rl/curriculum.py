@@ -90,14 +90,20 @@ def slope_range(level, cfg: EnvConfig):
     return cfg.disturbance.slope_min * s, cfg.disturbance.slope_max * s
 
 
-def push_force_range(level, cfg: EnvConfig):
+def push_force_range(level, cfg: EnvConfig, flat_floor=False):
     """(lo, hi) () float32 range of the push force magnitude, N, at `level`:
-    (push_force_min, push_force_max) * min(1, level / force_full_level). Zeros when
-    cfg.disturbance.disturbances is off."""
-    if not cfg.disturbance.disturbances:
+    (push_force_min, push_force_max) * min(1, level / force_full_level), or the
+    flat_push_force_* range where `flat_floor` (a () bool, traced or not) and that range is
+    set. Zeros when cfg.disturbance.disturbances is off."""
+    dc = cfg.disturbance
+    if not dc.disturbances:
         return jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)
     s = jnp.clip(jnp.asarray(level, jnp.float32) / cfg.levels.force_full_level, 0.0, 1.0)
-    return cfg.disturbance.push_force_min * s, cfg.disturbance.push_force_max * s
+    lo, hi = jnp.float32(dc.push_force_min), jnp.float32(dc.push_force_max)
+    if dc.flat_push_force_min is not None:
+        lo = jnp.where(flat_floor, jnp.float32(dc.flat_push_force_min), lo)
+        hi = jnp.where(flat_floor, jnp.float32(dc.flat_push_force_max), hi)
+    return lo * s, hi * s
 
 
 def plan_pool(cfg: EnvConfig) -> tuple:

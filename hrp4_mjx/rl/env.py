@@ -302,11 +302,16 @@ def force_push(cfg: EnvConfig, dist: Disturbance, forced: ForcedDisturbance | No
 def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTiming, level) -> Disturbance:
     """Start a push with push_probability if none is active (body: torso, base, or the
     swing foot, the latter only in single support); force horizontal, random direction,
-    magnitude from the level's range; a finished push's force is cleared."""
+    magnitude from the level's range (a flat floor's own range and rate where
+    flat_push_* are set); a finished push's force is cleared."""
     cfg, dc, bodies = spec.cfg, spec.cfg.disturbance, spec.push_bodies
     k_p, k_body, k_mag, k_dir, k_off, k_offdir = jax.random.split(key, 6)
-    lo, hi = curriculum.push_force_range(level, cfg)
-    start = (jax.random.uniform(k_p) < dc.push_probability) & (dist.push_ticks_left <= 0)
+    flat_floor = jnp.all(dist.slope == 0.0)
+    lo, hi = curriculum.push_force_range(level, cfg, flat_floor)
+    probability = dc.push_probability
+    if dc.flat_push_probability is not None:
+        probability = jnp.where(flat_floor, dc.flat_push_probability, probability)
+    start = (jax.random.uniform(k_p) < probability) & (dist.push_ticks_left <= 0)
     start = start & (hi > 0)
     choices = jnp.where(timing.single_support, 3, 2)  # swing foot only in single support
     pick = jnp.minimum(jnp.floor(jax.random.uniform(k_body) * choices).astype(jnp.int32), choices - 1)

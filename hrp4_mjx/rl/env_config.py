@@ -189,12 +189,26 @@ class DisturbanceConfig:
     # agent trained on a slope family also sees where nothing calls for moving the plan;
     # 0 draws no extra key (the episode draws are those without it, bit for bit)
     flat_fraction: float = 0.0
+    # not the report's: the pushes of flat-floor episodes (slope exactly zero, as the
+    # flat_fraction's are) from their own range and rate, so that one training run meets
+    # single strong pushes on flat ground (what the push polygon measures, where the nominal
+    # controller falls above 300-400 N) beside Sim 3's weaker pushes on slopes. None: the
+    # flat episodes' pushes are drawn as the others' (push_force_min/max, push_probability);
+    # the level scales this range as it scales the other
+    flat_push_force_min: float | None = None
+    flat_push_force_max: float | None = None
+    flat_push_probability: float | None = None
 
     def __post_init__(self):
         validate(self, _DISTURBANCE_RULES)
         for lo, hi in (("push_force_min", "push_force_max"), ("push_offset_min", "push_offset_max"),
                        ("slope_min", "slope_max")):
             _ordered(self, lo, hi)
+        if (self.flat_push_force_min is None) != (self.flat_push_force_max is None):
+            fail(self, "flat_push_force_min", f"and flat_push_force_max = {self.flat_push_force_max} "
+                                              "must be set together (or both None)")
+        if self.flat_push_force_min is not None:
+            _ordered(self, "flat_push_force_min", "flat_push_force_max")
         box = self.slope_box
         if box != ():
             angles = isinstance(box, tuple) and len(box) == 4 and all(
@@ -211,6 +225,9 @@ _DISTURBANCE_RULES = {
     "push_ticks": int_at_least(1),
     "push_probability": unit_interval,
     "flat_fraction": unit_interval,
+    "flat_push_probability": optional(unit_interval, "= push_probability"),
+    **{name: optional(non_negative, "= " + name.replace("flat_", ""))
+       for name in ("flat_push_force_min", "flat_push_force_max")},
     **{name: non_negative for name in ("push_force_min", "push_force_max", "push_offset_min",
                                        "push_offset_max", "slope_min", "slope_max")},
 }
