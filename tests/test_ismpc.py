@@ -446,27 +446,41 @@ def exact_soft_axis(cfg: ControllerConfig, solver, x0, zc, axis: int, weight: fl
 def test_recorded_ticks_are_infeasible():
     """The recording holds what it claims: feasible ticks before the push, then a long
     stretch where even the exact least-violation plan leaves the box (an LP)."""
-    from scipy.optimize import linprog
+    from hrp4_mjx.control.feasibility import least_box_violation
 
     rec = np.load(INFEASIBLE)
     solver = ismpc.make_ismpc(REPORT_CFG)
-    mats = ismpc.condensed_matrices(REPORT_CFG)
-    n = REPORT_CFG.horizon
-    violation = []
-    for t in (0, 60, 100, 140):
-        data = ismpc.qp_data(solver, rec["x0"][t], rec["centres"][t])
-        _, lo, hi = (np.asarray(v, np.float64) for v in data)
-        worst = 0.0
-        for ax in range(2):  # min d s.t. l - d <= box u <= h + d, stability exact
-            a_ub = np.vstack([np.hstack([mats["box"], -np.ones((n, 1))]),
-                              np.hstack([-mats["box"], -np.ones((n, 1))])])
-            res = linprog(np.r_[np.zeros(n), 1.0], A_ub=a_ub, b_ub=np.r_[hi[ax, :n], -lo[ax, :n]],
-                          A_eq=np.r_[mats["stab_row"], 0.0][None], b_eq=[lo[ax, n]],
-                          bounds=[(None, None)] * n + [(0, None)], method="highs")
-            worst = max(worst, res.x[-1])
-        violation.append(worst)
+    violation = [least_box_violation(REPORT_CFG, solver, rec["x0"][t], rec["centres"][t]).max()
+                 for t in (0, 60, 100, 140)]
     assert violation[0] < 1e-6
     assert all(v > 0.02 for v in violation[1:]), violation
+
+
+def test_least_box_violation_is_the_lp_optimum():
+    """The LP's d: 0 on the feasible recorded tick; with every box centre moved 1 m away
+    (the stability row still pins the plan to the CoM), over 0.1 m on both axes, and no
+    plan that meets the stability row (50 random ones per axis) leaves the box by less."""
+    from hrp4_mjx.control.feasibility import least_box_violation
+
+    rec = np.load(INFEASIBLE)
+    solver = ismpc.make_ismpc(REPORT_CFG)
+    x0, zc = rec["x0"][0], rec["centres"][0]
+    assert least_box_violation(REPORT_CFG, solver, x0, zc).max() < 1e-6
+    far = np.array(zc, np.float32)
+    far[:2] += 1.0  # every centre 1 m off: no plan inside the box meets the stability row
+    d = least_box_violation(REPORT_CFG, solver, x0, far)
+    assert np.all(d > 0.1), d
+    mats = ismpc.condensed_matrices(REPORT_CFG)
+    _, lo, hi = (np.asarray(v, np.float64) for v in ismpc.qp_data(solver, x0, far))
+    rng = np.random.default_rng(0)
+    n = REPORT_CFG.horizon
+    for ax in range(2):  # no plan meeting the stability row does better than d (random ones)
+        row = np.asarray(mats["stab_row"], np.float64)
+        for _ in range(50):
+            u = rng.normal(size=n)
+            u += (lo[ax, n] - row @ u) / (row @ row) * row  # onto a'u = b
+            z = mats["box"] @ u
+            assert np.max(np.maximum(z - hi[ax, :n], lo[ax, :n] - z)) >= d[ax] - 1e-9
 
 
 def test_hard_box_iterate_on_infeasible_ticks_is_finite_and_usable():
