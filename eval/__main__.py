@@ -240,7 +240,7 @@ def cmd_sweep(args) -> int:
         evaluate.slope_sweep_grid(args.angles, args.episodes)
     else:
         evaluate.push_sweep_grid(args.forces, args.episodes, directions=args.directions,
-                                 push_step=args.push_step, body=args.push_body)
+                                 push_step=args.push_step, body=args.push_body, phases=args.phases)
     agents = [_agent(c) for c in (args.checkpoint or [None])]
     if args.nominal and args.checkpoint:
         agents.insert(0, evaluate.nominal_agent())
@@ -253,7 +253,7 @@ def cmd_sweep(args) -> int:
         else:
             sw = evaluate.sweep_push(agent, args.forces, args.episodes, directions=args.directions,
                                      plan=args.plan, push_step=args.push_step, body=args.push_body,
-                                     seed=args.seed, log=_log)
+                                     seed=args.seed, log=_log, phases=args.phases)
         sweeps.append(sw)
     kind = "slope" if args.command == "sweep-slope" else "push"
     report.save_sweeps(args.out, kind, sweeps,
@@ -496,7 +496,11 @@ def build_parser() -> argparse.ArgumentParser:
                                 "one push of EnvConfig.disturbance.push_ticks ticks")
             p.add_argument("--directions", type=_int_at_least(1), default=8,
                            help="horizontal push directions, evenly spaced")
-            p.add_argument("--push-step", type=_int_at_least(0), default=40, help="agent step of the push")
+            p.add_argument("--push-step", type=_int_at_least(0), default=40,
+                           help="agent step of episode 0's push")
+            p.add_argument("--phases", type=_int_at_least(1), default=5,
+                           help="episode e of a point is pushed at agent step push-step + e %% phases "
+                                "(5: most of one step; 14: a whole gait cycle, with --episodes 14)")
             add_push_body(p)
 
     d = SearchConfig()

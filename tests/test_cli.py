@@ -430,6 +430,7 @@ def test_negative_values_and_magnitudes(tmp_path, capsys):
     (["bench", "--ticks", "-5"], "--ticks"),
     (["bench-env", "--agent-steps", "0"], "--agent-steps"),
     (["sweep-push", "--directions", "0"], "--directions"),
+    (["sweep-push", "--phases", "0"], "--phases"),
     (["render", "--scenario", "sim1", "--stride", "0"], "--stride"),
     (["bench-env", "--approach", "approach9"], "approach9"),
 ])
@@ -575,3 +576,22 @@ def test_report_frees_compiled_code_after_every_scenario_and_sweep(tmp_path, mon
     report.run_report([agent], ["sim1", "sim3"], 2, str(tmp_path), sweep_episodes=1, angles=(1.0,),
                       forces=(5.0,))
     assert calls == ["sim1", "free", "sim3", "free", "slope", "free", "push", "free"]
+
+
+def test_push_sweep_phases_spread_the_pushes_over_agent_steps():
+    """Episode e of every point is pushed at push_step + e % phases (5 by default, and the
+    default's output keys are as before); the force is the point's; phases < 1 is refused."""
+    import numpy as np
+
+    from hrp4_mjx.harness import evaluate
+
+    five = evaluate.push_sweep_grid([100.0, 200.0], 7, directions=2, push_step=40)
+    np.testing.assert_array_equal(five.forced_push.step, np.tile([40, 41, 42, 43, 44, 40, 41], 4))
+    assert five.meta == {"body": "torso", "push_step": 40}
+    cycle = evaluate.push_sweep_grid([100.0, 200.0], 14, directions=2, push_step=40, phases=14)
+    np.testing.assert_array_equal(cycle.forced_push.step, np.tile(np.arange(40, 54), 4))
+    assert cycle.meta["phases"] == 14
+    # point order: direction-major, force-minor; 180 deg at 200 N is the last point
+    np.testing.assert_allclose(cycle.forced_push.force[-1], [-200.0, 0.0, 0.0], atol=1e-4)
+    with pytest.raises(ValueError, match="phases must be >= 1, got 0"):
+        evaluate.push_sweep_grid([100.0], 1, phases=0)

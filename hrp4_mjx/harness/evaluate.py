@@ -543,24 +543,35 @@ def slope_sweep_grid(angles_deg, episodes_per_point: int, directions=SLOPE_DIREC
 PUSH_BODIES = {name: PUSH_BODY_NAMES.index(name) for name in ("torso", "base")}
 
 
+# agent steps a sweep's pushes are spread over by default: 5 of the 7 of one step (40 /
+# 30 ticks of single / double support, 10 ticks per agent step); 14 spans a gait cycle
+PUSH_PHASES = 5
+
+
 def push_sweep_grid(forces_n, episodes_per_point: int, directions: int = 8, push_step: int = 40,
-                    body: str = "torso") -> SweepGrid:
+                    body: str = "torso", phases: int = PUSH_PHASES) -> SweepGrid:
     """The episodes of `sweep_push`: every (direction, force) x episodes_per_point; episode
-    e of a point is pushed at agent step push_step + e % 5."""
+    e of a point is pushed at agent step push_step + e % phases."""
     forces = [float(f) for f in forces_n]
     if not forces or min(forces) < 0:
         raise ValueError(f"forces must be a non-empty list of N >= 0, got {forces_n!r}")
     if directions < 1:
         raise ValueError(f"directions must be >= 1, got {directions}")
+    if phases < 1:
+        raise ValueError(f"phases must be >= 1, got {phases}")
     if body not in PUSH_BODIES:
         raise ValueError(f"push body {body!r}: choose one of {sorted(PUSH_BODIES)}")
     angles = tuple(2 * math.pi * k / directions for k in range(directions))
     grid = SweepGrid("push", angles, tuple(forces), episodes_per_point)
     force = np.array([[f * math.cos(a), f * math.sin(a), 0.0]
                       for a, f in grid.points for _ in range(episodes_per_point)], np.float32)
-    step = np.array([push_step + e % 5 for _ in grid.points for e in range(episodes_per_point)], np.int32)
+    step = np.array([push_step + e % phases for _ in grid.points for e in range(episodes_per_point)],
+                    np.int32)
+    meta = {"body": body, "push_step": push_step}
+    if phases != PUSH_PHASES:  # the default's files stay as they were
+        meta["phases"] = phases
     return dataclasses.replace(grid, forced_push=ForcedPush(step=step, force=force, body=PUSH_BODIES[body]),
-                               meta={"body": body, "push_step": push_step})
+                               meta=meta)
 
 
 def sweep_slope(agent: Agent, angles_deg, episodes_per_point: int, plan: str = "straight",
@@ -578,13 +589,13 @@ def sweep_slope(agent: Agent, angles_deg, episodes_per_point: int, plan: str = "
 
 def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int = 8,
                plan: str = "straight", push_step: int = 40, body: str = "torso", seed: int = 0,
-               log=None, **overrides) -> dict:
+               log=None, phases: int = PUSH_PHASES, **overrides) -> dict:
     """Maximum push per horizontal direction (report Fig. 24): one push of each magnitude
     on `body` (at its CoM, horizontal, for push_ticks) on a flat floor, no other
     disturbance; every point x episode in one batch. The walk itself is deterministic, so
     the episodes of a point differ by WHEN they are pushed: episode e at agent step
-    push_step + e % 5, a spread over the phases of half a step."""
-    grid = push_sweep_grid(forces_n, episodes_per_point, directions, push_step, body)
+    push_step + e % phases (5: most of one step; 14: a gait cycle of two steps)."""
+    grid = push_sweep_grid(forces_n, episodes_per_point, directions, push_step, body, phases)
     cfg = sweep_env_config(agent, plan, **overrides)
     res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, forced_push=grid.forced_push, log=log)
     table, limits = grid.tables(res["success"])
@@ -596,4 +607,4 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
 __all__ = ["Agent", "nominal_agent", "load_agent", "agent_env_config", "sweep_env_config", "run_episodes",
            "run_scenario",
            "summarize", "sweep_slope", "sweep_push", "wilson_interval", "slope_for_direction", "episode_keys",
-           "SweepGrid", "slope_sweep_grid", "push_sweep_grid"]
+           "SweepGrid", "slope_sweep_grid", "push_sweep_grid", "PUSH_PHASES"]
