@@ -16,8 +16,9 @@
 #   EVAL_NOMINAL (1: the nominal controller is evaluated on the same scenarios beside the
 #   agents, on the same card; default 0), EVAL_PUSH_FORCES (forces, as sweep-push's --forces:
 #   every agent's push ring, EVAL_PUSH_EPISODES (5) episodes per direction and force, 8
-#   directions; default none. Episode e is pushed at agent step 40 + e % 5 and the walk is
-#   deterministic, so more than 5 episodes repeat the same 5 cases).
+#   directions; default none. Episode e is pushed at agent step 40 + e % EVAL_PUSH_PHASES
+#   (5; 14 spans a gait cycle) and the walk is deterministic, so more episodes than
+#   phases repeat the same cases).
 set -u
 BUDGET=${1:-450}
 DEADLINE=${2:-560}
@@ -30,6 +31,7 @@ EVAL_EPISODES=${EVAL_EPISODES:-256}
 EVAL_NOMINAL=${EVAL_NOMINAL:-0}
 EVAL_PUSH_FORCES=${EVAL_PUSH_FORCES:-}
 EVAL_PUSH_EPISODES=${EVAL_PUSH_EPISODES:-5}
+EVAL_PUSH_PHASES=${EVAL_PUSH_PHASES:-5}
 OUT=${OUT:-/tmp/out}
 T0=$(date +%s)
 left() { echo $((DEADLINE - ($(date +%s) - T0))); }
@@ -73,7 +75,8 @@ if { [ -n "$EVAL_SCENARIOS" ] || [ -n "$EVAL_PUSH_FORCES" ]; } && [ "$T" -gt 60 
   for name in "${RUNS[@]}"; do
     if [ -n "$EVAL_PUSH_FORCES" ]; then
       launch "eval_push_$name" python3 -m eval sweep-push --checkpoint "$W/runs/$name" \
-        --forces "$EVAL_PUSH_FORCES" --episodes "$EVAL_PUSH_EPISODES" --out "$W/evals/push_$name"
+        --forces "$EVAL_PUSH_FORCES" --episodes "$EVAL_PUSH_EPISODES" --phases "$EVAL_PUSH_PHASES" \
+        --out "$W/evals/push_$name"
     fi
     for s in $EVAL_SCENARIOS; do
       launch "eval_${s}_$name" python3 -m eval scenario --checkpoint "$W/runs/$name" --scenario "$s" \

@@ -64,7 +64,8 @@ def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
            "OUT": str(tmp_path / "out"), "IN": str(tmp_path / "in"), "PROFILE": str(profile),
            "PRESETS": "h5=hybrid a3=approach3", "NUM_ENVS": "64",
            "RUN_SETS_h5": "gate_open_cost=5.0", "INIT_FROM_a3": "agents/approach3",
-           "EVAL_SCENARIOS": "sim1 sim3_hard", "EVAL_PUSH_FORCES": "300", "EVAL_PUSH_EPISODES": "8"}
+           "EVAL_SCENARIOS": "sim1 sim3_hard", "EVAL_PUSH_FORCES": "300", "EVAL_PUSH_EPISODES": "14",
+           "EVAL_PUSH_PHASES": "14"}
     out = subprocess.run(["bash", os.path.join(REPO, "scripts", "gpu_train_chain.sh"), "5", "600"],
                          cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -80,8 +81,8 @@ def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
     evals = sorted(c for c in calls if c.startswith("-m eval"))
     assert len(evals) == 6, evals
     for name in ("h5", "a3"):
-        assert (f"-m eval sweep-push --checkpoint {runs}/{name} --forces 300 --episodes 8 "
-                f"--out {tmp_path}/work/chain/evals/push_{name}") in evals
+        assert (f"-m eval sweep-push --checkpoint {runs}/{name} --forces 300 --episodes 14 "
+                f"--phases 14 --out {tmp_path}/work/chain/evals/push_{name}") in evals
         for s in ("sim1", "sim3_hard"):
             assert any(c.startswith(f"-m eval scenario --checkpoint {runs}/{name} --scenario {s} "
                                     "--episodes 256") for c in evals), (name, s)
