@@ -308,7 +308,8 @@ def cmd_oracle(args) -> int:
             grid = evaluate.slope_sweep_grid(args.angles, args.episodes)
         else:
             grid = evaluate.push_sweep_grid(args.forces, args.episodes, directions=args.directions,
-                                            push_step=args.push_step, body=args.push_body)
+                                            push_step=args.push_step, body=args.push_body,
+                                            phases=args.phases)
         summary, sweeps, res = oracle.oracle_sweep(grid, plan=args.plan, seed=args.seed, search=search,
                                                    approach=args.approach, log=_log, **overrides)
     os.makedirs(args.out, exist_ok=True)
@@ -524,7 +525,9 @@ def build_parser() -> argparse.ArgumentParser:
                 p.add_argument("--directions", type=_int_at_least(1), default=8,
                                help="horizontal push directions, evenly spaced")
                 p.add_argument("--push-step", type=_int_at_least(0), default=40,
-                               help="agent step of the push")
+                               help="agent step of episode 0's push")
+                p.add_argument("--phases", type=_int_at_least(1), default=5,
+                               help="episode e of a point is pushed at agent step push-step + e %% phases")
                 add_push_body(p)
         p.add_argument("--approach", default="approach3", choices=tuple(APPROACHES),
                        help="action layout searched (hrp4_mjx.rl.env_config.APPROACHES)")

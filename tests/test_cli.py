@@ -431,6 +431,7 @@ def test_negative_values_and_magnitudes(tmp_path, capsys):
     (["bench-env", "--agent-steps", "0"], "--agent-steps"),
     (["sweep-push", "--directions", "0"], "--directions"),
     (["sweep-push", "--phases", "0"], "--phases"),
+    (["oracle-sweep-push", "--phases", "0"], "--phases"),
     (["render", "--scenario", "sim1", "--stride", "0"], "--stride"),
     (["bench-env", "--approach", "approach9"], "approach9"),
 ])
