@@ -454,3 +454,18 @@ def test_step_timing_action_layout_decoding_and_bound():
     with pytest.raises(ValueError,
                        match="step_timing_bound = 40 ticks must be below the single support's 40"):
         FootstepEnv(make_env_config("approach3_timing", step_timing_bound=40))
+
+
+def test_gate_cost_follows_the_episodes_floor():
+    """An open gate is charged gate_open_cost_slope on a tilted floor and gate_open_cost on a
+    flat one: the env tells the reward which floor the episode has."""
+    env = FootstepEnv(make_env_config("hybrid", disturbances=False, gate_open_cost=5.0,
+                                      gate_open_cost_slope=1.5))
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    open_gate = jnp.array([0.0, 0.0, 0.0, 10.0])  # gate logit 10: open (deterministic decode)
+    assert env.action_size == 4
+    charged = {}
+    for name, slope in (("flat", [0.0, 0.0]), ("sloped", [0.0, 0.02])):
+        state = step(reset(jax.random.PRNGKey(0), jnp.array(slope)), open_gate)
+        charged[name] = float(state.metrics["reward/gate"])
+    assert charged == {"flat": pytest.approx(-5.0), "sloped": pytest.approx(-1.5)}

@@ -196,6 +196,25 @@ def test_gate_cost_charges_an_open_gate_only():
         make_env_config("hybrid", gate_open_cost=-1.0)
 
 
+def test_gate_cost_on_sloped_floors_is_its_own():
+    cfg = make_env_config("hybrid", gate_open_cost=5.0, gate_open_cost_slope=1.5)
+    assert r(cfg, gate=1.0)["gate"] == pytest.approx(-5.0)  # flat floor (the default)
+    assert r(cfg, gate=1.0, sloped_floor=True)["gate"] == pytest.approx(-1.5)
+    assert r(cfg, gate=0.0, sloped_floor=True)["gate"] == 0.0
+    flat_open, sloped_open = r(cfg, gate=1.0), r(cfg, gate=1.0, sloped_floor=True)
+    assert sloped_open["total"] - flat_open["total"] == pytest.approx(3.5, rel=1e-5)
+    # unset (None): one cost on every floor; 0 on slopes is a cost of its own, not unset
+    same = make_env_config("hybrid", gate_open_cost=5.0)
+    assert r(same, gate=1.0, sloped_floor=True)["gate"] == pytest.approx(-5.0)
+    free = make_env_config("hybrid", gate_open_cost=5.0, gate_open_cost_slope=0.0)
+    assert r(free, gate=1.0, sloped_floor=True)["gate"] == 0.0
+    with pytest.raises(ValueError, match="gate_open_cost_slope = 2.0: charges an open hybrid gate"):
+        make_env_config("approach3", gate_open_cost_slope=2.0)
+    with pytest.raises(ValueError,
+                       match=r"RewardConfig.gate_open_cost_slope = -1.0: must be None \(= gate_open_cost\)"):
+        make_env_config("hybrid", gate_open_cost_slope=-1.0)
+
+
 def test_floor():
     # feet collision (-1500), DS action a'a = 8e-4, CoM velocity off by 1 m/s in x and y
     # (Ker ~ 0), feet 0.05 m apart (fs1 ~ -10), next footstep 1 m from the original (fs2 ~ 0)

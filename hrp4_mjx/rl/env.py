@@ -451,7 +451,8 @@ def reward_inputs(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks
         plan_completed=outcome.completed, com_vel=track.com_vel[:2], com_vel_ref=track.vref_world[:2],
         next_footstep=geometry.rel_pose(support_pose, cs.plan.pose[nxt])[:2],
         next_footstep_orig=geometry.rel_pose(support_pose, state.nominal_plan.pose[nxt])[:2],
-        ang_mom=track.ang_mom[:2], ang_mom_des=track.ang_mom_des[:2], gate=act.gate)
+        ang_mom=track.ang_mom[:2], ang_mom_des=track.ang_mom_des[:2], gate=act.gate,
+        sloped_floor=jnp.any(state.disturbance.slope != 0.0))
 
 
 def step_metrics(terms: dict, outcome: Outcome, level, push_onset, ticks: Ticks, act: Action, disp_info,

@@ -135,6 +135,14 @@ class RewardConfig:
     # 1-10 cm displacements is 1e-4-1e-2 per step against an alive bonus of 3: too little to
     # teach the gate when not to act. 0 (the default) is the report's reward.
     gate_open_cost: float = 0.0
+    # not the report's: the cost of an open gate on a sloped floor (any nonzero tilt);
+    # None = gate_open_cost everywhere. On flat ground the nominal controller survives what
+    # training pushes it with, so acting there earns little and an open gate only leaves
+    # the plan; on slopes acting is what completes `sim3_hard`. One cost closes the gate on
+    # both, and the hybrid gives up slopes to track the plan on flat ground; a lower cost
+    # here lets it keep its gate open where acting pays. The slope is the episode's, which
+    # the reward may know and the policy does not observe.
+    gate_open_cost_slope: float | None = None
     action_damping: float = 1e-3  # the 1e-3 in eq. 8
     terminated_penalty: float = -300.0
     penalty_mpc_inaccurate: float = 1.0
@@ -165,6 +173,7 @@ _REWARD_RULES = {
        for name in ("sigma_vel_ref", "sigma_ang_mom", "sigma_footstep", "sigma_footstep_bonus")},
     "action_damping": non_negative,
     "gate_open_cost": non_negative,
+    "gate_open_cost_slope": optional(non_negative, "= gate_open_cost"),
 }
 
 
@@ -368,6 +377,10 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.reward.gate_open_cost = {self.reward.gate_open_cost!r}: charges "
                              "an open hybrid gate, and this config has none (action.gate = False; "
                              "use a hybrid preset, or 0)")
+        if self.reward.gate_open_cost_slope and not self.action.gate:
+            raise ValueError(f"EnvConfig.reward.gate_open_cost_slope = {self.reward.gate_open_cost_slope!r}: "
+                             "charges an open hybrid gate, and this config has none (action.gate = "
+                             "False; use a hybrid preset, or None)")
 
     def replace(self, **changes) -> "EnvConfig":
         """A copy with `changes`: flat field names (routed to their sub-config, FIELD_SECTION)

@@ -80,6 +80,7 @@ class RewardInputs:
 
     Gate (r_gate, not in the report):
       gate: () float 0/1, the hybrid's gate this step (default 1: a policy without one).
+      sloped_floor: () bool, the episode's floor is tilted (gate_open_cost_slope applies).
     """
 
     terminations: dict
@@ -99,6 +100,7 @@ class RewardInputs:
     ang_mom_des: jnp.ndarray
     # the hybrid's gate b in {0, 1} this step (1 for a policy without a gate): r_gate
     gate: jnp.ndarray | float = 1.0
+    sloped_floor: jnp.ndarray | bool = False
 
 
 def _f32(x):
@@ -203,11 +205,16 @@ def ang_mom_reward(cfg: EnvConfig, ang_mom, ang_mom_des):
     return cfg.reward.w_ang_mom * jnp.exp(-e2 / cfg.reward.sigma_ang_mom**2)
 
 
-def gate_reward(cfg: EnvConfig, gate):
-    """r_gate, (): -gate_open_cost x b, the cost of an open hybrid gate (not in the report;
-    0 with the default cost, and for a policy without a gate only if the cost is 0: the
-    caller passes b = 1 there, and EnvConfig refuses the cost without a gate)."""
-    return -cfg.reward.gate_open_cost * _f32(gate)
+def gate_reward(cfg: EnvConfig, gate, sloped_floor=False):
+    """r_gate, (): -c x b, the cost of an open hybrid gate (not in the report), with c =
+    gate_open_cost, or gate_open_cost_slope where the floor is sloped and that is set. 0
+    with the default costs, and for a policy without a gate only if the costs are 0: the
+    caller passes b = 1 there, and EnvConfig refuses a cost without a gate."""
+    r = cfg.reward
+    cost = r.gate_open_cost
+    if r.gate_open_cost_slope is not None:
+        cost = jnp.where(_bool(sloped_floor), r.gate_open_cost_slope, r.gate_open_cost)
+    return -_f32(cost) * _f32(gate)
 
 
 def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
@@ -234,7 +241,7 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
                            if cfg.reward.use_footstep_bonus else zero),
         "ang_mom": (ang_mom_reward(cfg, inputs.ang_mom, inputs.ang_mom_des)
                     if cfg.reward.use_ang_mom_reward else zero),
-        "gate": gate_reward(cfg, inputs.gate),
+        "gate": gate_reward(cfg, inputs.gate, inputs.sloped_floor),
     }
     terms = {k: jnp.where(jnp.isfinite(v), _f32(v), 0.0) for k, v in terms.items()}
     terms["total"] = jnp.maximum(sum(terms.values()), _f32(cfg.reward.reward_floor))
