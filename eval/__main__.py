@@ -348,6 +348,13 @@ def cmd_render(args) -> int:
     live = tr["live"][0].astype(bool)
     qpos = tr["qpos"][0][live].reshape(-1, tr["qpos"].shape[-1])
     com = tr["com_pos"][0][live].reshape(-1, 3)
+    # an episode that ended in a non-finite state is drawn up to its last finite tick
+    recorded = int(qpos.shape[0])
+    finite = render.finite_prefix(qpos, com)
+    if finite == 0:
+        raise ValueError(f"--scenario {args.scenario} --seed {args.seed}: the episode's first "
+                         "recorded state is not finite, nothing to render")
+    qpos, com = qpos[:finite], com[:finite]
     n = int(res["num_steps"][0])
     out_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(out_dir, exist_ok=True)
@@ -360,6 +367,8 @@ def cmd_render(args) -> int:
                                  foot_size=env.ctrl.robot.sole_size)
     info.update({"scenario": args.scenario, "agent": agent.name, "success": bool(res["success"][0]),
                  "ticks": int(qpos.shape[0])})
+    if finite < recorded:
+        info["non_finite_from_tick"] = finite  # the recorded ticks from here on were not drawn
     print(json.dumps(info, indent=2, default=str))
     return 0
 

@@ -59,6 +59,25 @@ def _blue(img):
     return int(np.count_nonzero((img[..., 2] > 150) & (img[..., 2] > img[..., 0] + 80)))
 
 
+def test_finite_prefix_stops_at_the_first_non_finite_tick(model, qpos):
+    com = np.zeros((qpos.shape[0], 3))
+    assert render.finite_prefix(qpos, com) == qpos.shape[0]  # all finite: every tick
+    bad = qpos.copy()
+    bad[5, 2] = np.nan
+    bad[7:, :] = np.inf
+    assert render.finite_prefix(bad, com) == 5
+    com_bad = com.copy()
+    com_bad[3, 0] = np.nan
+    assert render.finite_prefix(qpos, com_bad) == 3  # any array's first bad tick counts
+    assert render.finite_prefix(bad[:0], com[:0]) == 0
+    with pytest.raises(ValueError, match="first dimension"):
+        render.finite_prefix(qpos, com[:2])
+    # the trimmed rollout is what render_rollout accepts; the untrimmed one it refuses
+    with pytest.raises(ValueError, match="qpos is not finite at tick 5"):
+        render._check_qpos(model, bad)
+    assert render._check_qpos(model, bad[:5]).shape == (5, model.nq)
+
+
 def test_render_rollout_writes_mp4(tmp_path, model, qpos, gl):
     com = qpos[:, :3] + np.array([0.0, 0.0, 0.05])
     pushes = [dict(start=3, end=8, body="torso", force=[0.0, 120.0, 0.0]),

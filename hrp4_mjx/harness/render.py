@@ -484,6 +484,21 @@ def _warn_dropped(stats):
                       "were not drawn", RuntimeWarning, stacklevel=3)
 
 
+def finite_prefix(*per_tick) -> int:
+    """Number of leading ticks at which every array of `per_tick` ([T, ...] each, the same
+    T) is finite: an episode that ended in a non-finite state (a termination reason of
+    its own) is rendered up to its last finite tick, where `render_rollout` refuses a
+    non-finite row."""
+    arrays = [np.asarray(a, dtype=np.float64) for a in per_tick]
+    if not arrays or len({a.shape[0] for a in arrays}) != 1:
+        raise ValueError(f"per-tick arrays must share their first dimension, got "
+                         f"{[a.shape[0] for a in arrays]}")
+    ok = np.ones(arrays[0].shape[0], dtype=bool)
+    for a in arrays:
+        ok &= np.isfinite(a).reshape(a.shape[0], int(np.prod(a.shape[1:]))).all(axis=1)
+    return int(ok.shape[0] if ok.all() else np.argmin(ok))
+
+
 def count_frames(path) -> int:
     """Number of video frames in `path`, by decoding it (imageio_ffmpeg.read_frames)."""
     path = os.fspath(path)
@@ -498,5 +513,5 @@ def count_frames(path) -> int:
         gen.close()
 
 
-__all__ = ["render_rollout", "render_frames", "count_frames", "make_renderer", "model_sole_size",
-           "SOLE_SIZE_M", "PUSH_SCALE_M_PER_N"]
+__all__ = ["render_rollout", "render_frames", "count_frames", "finite_prefix", "make_renderer",
+           "model_sole_size", "SOLE_SIZE_M", "PUSH_SCALE_M_PER_N"]
