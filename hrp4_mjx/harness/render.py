@@ -493,9 +493,7 @@ def finite_prefix(*per_tick) -> int:
     if not arrays or len({a.shape[0] for a in arrays}) != 1:
         raise ValueError(f"per-tick arrays must share their first dimension, got "
                          f"{[a.shape[0] for a in arrays]}")
-    ok = np.ones(arrays[0].shape[0], dtype=bool)
-    for a in arrays:
-        ok &= np.isfinite(a).reshape(a.shape[0], int(np.prod(a.shape[1:]))).all(axis=1)
+    ok = np.logical_and.reduce([np.isfinite(a).all(axis=tuple(range(1, a.ndim))) for a in arrays])
     return int(ok.shape[0] if ok.all() else np.argmin(ok))
 
 

@@ -299,6 +299,13 @@ def force_push(cfg: EnvConfig, dist: Disturbance, forced: ForcedDisturbance | No
                         push_offset=jnp.where(on, forced.push_offset, dist.push_offset))
 
 
+def flat_floor(slope) -> jax.Array:
+    """() bool: the episode's floor is untilted. The flat-floor push range and rate and
+    the gate's flat-floor cost apply where it is; sampled slopes are exactly 0 on flat
+    episodes (flat_fraction), so no tolerance is needed."""
+    return jnp.all(jnp.asarray(slope) == 0.0)
+
+
 def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTiming, level) -> Disturbance:
     """Start a push with push_probability if none is active (body: torso, base, or the
     swing foot, the latter only in single support); force horizontal, random direction,
@@ -306,11 +313,11 @@ def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTimi
     flat_push_* are set); a finished push's force is cleared."""
     cfg, dc, bodies = spec.cfg, spec.cfg.disturbance, spec.push_bodies
     k_p, k_body, k_mag, k_dir, k_off, k_offdir = jax.random.split(key, 6)
-    flat_floor = jnp.all(dist.slope == 0.0)
-    lo, hi = curriculum.push_force_range(level, cfg, flat_floor)
+    flat = flat_floor(dist.slope)
+    lo, hi = curriculum.push_force_range(level, cfg, flat)
     probability = dc.push_probability
     if dc.flat_push_probability is not None:
-        probability = jnp.where(flat_floor, dc.flat_push_probability, probability)
+        probability = jnp.where(flat, dc.flat_push_probability, probability)
     start = (jax.random.uniform(k_p) < probability) & (dist.push_ticks_left <= 0)
     start = start & (hi > 0)
     choices = jnp.where(timing.single_support, 3, 2)  # swing foot only in single support
@@ -452,7 +459,7 @@ def reward_inputs(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks
         next_footstep=geometry.rel_pose(support_pose, cs.plan.pose[nxt])[:2],
         next_footstep_orig=geometry.rel_pose(support_pose, state.nominal_plan.pose[nxt])[:2],
         ang_mom=track.ang_mom[:2], ang_mom_des=track.ang_mom_des[:2], gate=act.gate,
-        sloped_floor=jnp.any(state.disturbance.slope != 0.0))
+        sloped_floor=~flat_floor(state.disturbance.slope))
 
 
 def step_metrics(terms: dict, outcome: Outcome, level, push_onset, ticks: Ticks, act: Action, disp_info,
@@ -743,7 +750,7 @@ def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int =
 __all__ = ["FootstepEnv", "EnvSpec", "EnvState", "ForcedDisturbance", "Disturbance", "StepAux", "Transition",
            "Action", "Ticks", "Outcome", "Tracking", "make_env_spec", "make_env_controller", "initial_state",
            "start_episode", "sample_episode", "decode_action", "timing_entry", "apply_action", "force_push",
-           "sample_push",
+           "flat_floor", "sample_push",
            "run_ticks", "episode_outcome", "tracking", "reward_inputs", "step_metrics", "advance_state",
            "reset_where_done", "nominal_angular_momentum", "EpisodeStatsWrapper", "wrap_for_training",
            "REASONS", "TERMINATIONS", "terminal_reasons", "OBS_LAYOUT", "OBS_SIZE", "PUSH_BODY_NAMES",

@@ -373,14 +373,12 @@ class EnvConfig:
             fail(self, "step_timing", f"unknown step timing; choose one of {sorted(STEP_TIMINGS)}")
         if self.robot not in ROBOTS:
             fail(self, "robot", f"unknown robot; choose one of {sorted(ROBOTS)}")
-        if self.reward.gate_open_cost and not self.action.gate:
-            raise ValueError(f"EnvConfig.reward.gate_open_cost = {self.reward.gate_open_cost!r}: charges "
-                             "an open hybrid gate, and this config has none (action.gate = False; "
-                             "use a hybrid preset, or 0)")
-        if self.reward.gate_open_cost_slope and not self.action.gate:
-            raise ValueError(f"EnvConfig.reward.gate_open_cost_slope = {self.reward.gate_open_cost_slope!r}: "
-                             "charges an open hybrid gate, and this config has none (action.gate = "
-                             "False; use a hybrid preset, or None)")
+        for name, unset in (("gate_open_cost", "0"), ("gate_open_cost_slope", "None")):
+            cost = getattr(self.reward, name)
+            if cost and not self.action.gate:
+                raise ValueError(f"EnvConfig.reward.{name} = {cost!r}: charges an open hybrid gate, and "
+                                 f"this config has none (action.gate = False; use a hybrid preset, or "
+                                 f"{unset})")
 
     def replace(self, **changes) -> "EnvConfig":
         """A copy with `changes`: flat field names (routed to their sub-config, FIELD_SECTION)
