@@ -343,7 +343,8 @@ def cmd_render(args) -> int:
     overrides = _residual_overrides(args)
     agent = _agent(args.checkpoint)
     metrics, res = evaluate.run_scenario(agent, args.scenario, 1, seed=args.seed, record=1,
-                                         residual_gate=args.residual_gate, log=_log, **overrides)
+                                         residual_gate=args.residual_gate, log=_log,
+                                         first_episode=args.episode, **overrides)
     tr, env = res["trace"], res["env"]
     live = tr["live"][0].astype(bool)
     qpos = tr["qpos"][0][live].reshape(-1, tr["qpos"].shape[-1])
@@ -352,7 +353,7 @@ def cmd_render(args) -> int:
     recorded = int(qpos.shape[0])
     finite = render.finite_prefix(qpos, com)
     if finite == 0:
-        raise ValueError(f"--scenario {args.scenario} --seed {args.seed}: the episode's first "
+        raise ValueError(f"--scenario {args.scenario} --seed {args.seed} --episode {args.episode}: its first "
                          "recorded state is not finite, nothing to render")
     qpos, com = qpos[:finite], com[:finite]
     n = int(res["num_steps"][0])
@@ -365,7 +366,8 @@ def cmd_render(args) -> int:
                                  com_path=np.asarray(com), frame_stride=args.stride,
                                  width=args.width, height=args.height,
                                  foot_size=env.ctrl.robot.sole_size)
-    info.update({"scenario": args.scenario, "agent": agent.name, "success": bool(res["success"][0]),
+    info.update({"scenario": args.scenario, "seed": args.seed, "episode": args.episode,
+                 "agent": agent.name, "success": bool(res["success"][0]),
                  "ticks": int(qpos.shape[0])})
     if finite < recorded:
         info["non_finite_from_tick"] = finite  # the recorded ticks from here on were not drawn
@@ -569,7 +571,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("render", "headless mp4 of one scenario episode (EGL / OSMesa)", cmd_render)
     add_checkpoints(p, False, "the nominal IS-MPC")
     p.add_argument("--scenario", required=True, help=scenario_help)
-    p.add_argument("--seed", type=int, default=0, help="the episodes' seed (episode 0 is rendered)")
+    p.add_argument("--seed", type=int, default=0, help="the episodes' seed")
+    p.add_argument("--episode", type=_int_at_least(0), default=0,
+                   help="which episode of the seed: the one of this index in `scenario`'s "
+                        "metrics.json (failed_episodes) for the same seed")
     p.add_argument("--residual-gate", action="store_true",
                    help="the agent acts only while the residual observer flags a disturbance")
     p.add_argument("--residual-threshold", type=_positive_float, default=None,

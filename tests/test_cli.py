@@ -433,6 +433,7 @@ def test_negative_values_and_magnitudes(tmp_path, capsys):
     (["sweep-push", "--phases", "0"], "--phases"),
     (["oracle-sweep-push", "--phases", "0"], "--phases"),
     (["render", "--scenario", "sim1", "--stride", "0"], "--stride"),
+    (["render", "--scenario", "sim1", "--episode", "-1"], "--episode"),
     (["bench-env", "--approach", "approach9"], "approach9"),
 ])
 def test_bad_counts_exit_2_with_one_line(tmp_path, capsys, argv, needle):

@@ -103,8 +103,31 @@ def test_episodes_end_once_and_are_counted(episodes):
     assert res["steps"][0] == STEPS and res["steps"][2] == STEPS and res["steps"][1] < STEPS
     assert m["successes"] == 2 and m["timeouts"] == 2
     assert sum(m["falls_by_reason"].values()) >= 1
+    # the one failure by name: episode 1, the steps it ran, every reason it was counted under
+    [failed] = m["failed_episodes"]
+    assert failed["episode"] == 1 and failed["agent_steps"] == res["steps"][1] < STEPS
+    assert failed["reasons"] and all(m["falls_by_reason"][r] == 1 for r in failed["reasons"])
     lo, hi = m["success_rate_ci95"]
     assert lo < 2 / 3 < hi
+
+
+def test_one_episode_of_a_scenario_by_its_index():
+    """`first_episode` runs episode e of a seed alone, the same episode as in a larger
+    evaluation (strong random pushes make each episode its own; the nominal controller is
+    deterministic), and names its failure with its index in that evaluation."""
+    agent = evaluate.nominal_agent()
+    rough = dict(max_agent_steps=STEPS, push_probability=0.3, push_force_min=300.0,
+                 push_force_max=600.0, push_ticks=10)
+    both, res_both = evaluate.run_scenario(agent, "sim1", 2, seed=3, chunk=12, **rough)
+    alone, res_alone = evaluate.run_scenario(agent, "sim1", 1, seed=3, chunk=12, first_episode=1, **rough)
+    assert res_both["return"][0] != pytest.approx(res_both["return"][1])  # two different episodes
+    assert res_alone["return"][0] == pytest.approx(res_both["return"][1], rel=1e-5)
+    assert res_alone["steps"][0] == res_both["steps"][1]
+    assert alone["first_episode"] == 1 and "first_episode" not in both
+    assert alone["failed_episodes"] == [f for f in both["failed_episodes"] if f["episode"] == 1]
+    assert alone["failed_episodes"], "10-tick pushes of 300-600 N at 30% per step should fell it"
+    with pytest.raises(ValueError, match="first_episode must be >= 0, got -1"):
+        evaluate.run_scenario(agent, "sim1", 1, first_episode=-1)
 
 
 def test_interventions_and_footstep_deviation(episodes):

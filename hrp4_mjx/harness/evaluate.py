@@ -410,7 +410,9 @@ def summarize(res: dict) -> dict:
         "success_rate_ci95": [lo, hi],
         "timeouts": int(np.sum(res["timeout"] > 0)),
         "unfinished": int(np.sum(~res["finished"])),
+        # episodes ending with several reasons at once count under each of them
         "falls_by_reason": {r: int(np.sum(res[f"reason/{r}"] > 0)) for r in REASONS},
+        "failed_episodes": failed_episodes(res),
         "footstep_deviation_m": {"mean": float(np.mean(res["footstep_dev_mean"])),
                                  "max": float(np.max(res["footstep_dev_max"]))},
         "com_velocity_error_mps": {"mean": float(np.mean(res["com_vel_error_sum"] / steps))},
@@ -436,6 +438,16 @@ def summarize(res: dict) -> dict:
     }
 
 
+def failed_episodes(res: dict) -> list[dict]:
+    """Every episode that did not succeed: its index in the batch (the same episode for any
+    batch size: `episode_keys`), the agent steps it ran, and the reasons that ended it
+    (empty for one cut off unfinished), so that a rendered or traced episode can be matched
+    to its evaluation."""
+    return [{"episode": int(e), "agent_steps": int(res["steps"][e]),
+             "reasons": [r for r in REASONS if res[f"reason/{r}"][e] > 0]}
+            for e in np.flatnonzero(res["success"] <= 0)]
+
+
 def _gate_stats(res: dict) -> dict:
     """Mean p(act) after pushes and on quiet walking (all episodes; 0 for a policy
     without a gate), and their ratio."""
@@ -449,13 +461,23 @@ def _gate_stats(res: dict) -> dict:
 
 
 def run_scenario(agent: Agent, scenario: str, episodes: int, seed: int = 0, record: int = 1,
-                 residual_gate: bool = False, chunk: int = 20, log=None, **overrides) -> tuple[dict, dict]:
-    """(metrics, raw results) of `episodes` episodes of a named scenario."""
+                 residual_gate: bool = False, chunk: int = 20, log=None, first_episode: int = 0,
+                 **overrides) -> tuple[dict, dict]:
+    """(metrics, raw results) of `episodes` episodes of a named scenario: episodes
+    first_episode .. first_episode + episodes - 1 of `seed` (with a deterministic agent,
+    episode e is the one of that index in any larger evaluation of the seed)."""
+    if first_episode < 0:
+        raise ValueError(f"first_episode must be >= 0, got {first_episode}")
     cfg = scenario_env_config(agent, scenario, residual_gate=residual_gate, **overrides)
-    res = run_episodes(cfg, agent, episodes, seed=seed, record=record, chunk=chunk, log=log)
+    keys = None if first_episode == 0 else episode_keys(seed, first_episode + episodes)[first_episode:]
+    res = run_episodes(cfg, agent, episodes, seed=seed, record=record, chunk=chunk, log=log, reset_keys=keys)
     metrics = summarize(res)
     metrics.update({"scenario": scenario, "agent": agent.name, "residual_gate": residual_gate,
                     "residual_threshold": cfg.residual.residual_threshold, "seed": seed})
+    if first_episode:
+        metrics["first_episode"] = first_episode
+        for f in metrics["failed_episodes"]:
+            f["episode"] += first_episode
     return metrics, res
 
 
