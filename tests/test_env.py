@@ -395,6 +395,30 @@ def test_flat_fraction_zeroes_that_share_of_slopes_and_leaves_the_other_draws_al
         make_env_config(flat_fraction=1.5)
 
 
+def test_mirrored_slope_box_negates_the_sideways_tilt_of_half_the_episodes():
+    """slope_box_mirrored: about half the episodes keep the box's draw, the others get its
+    mirror image (tilt about x negated, about y kept), the same keys otherwise; it needs
+    a slope_box, and composes with flat_fraction (flat stays flat)."""
+    from hrp4_mjx.rl.env import make_env_spec, sample_episode
+
+    keys = jax.random.split(jax.random.PRNGKey(7), 512)
+    box = (0.045, 0.07, 0.014, 0.024)
+    draw = lambda spec: np.asarray(jax.vmap(lambda k: sample_episode(spec, k, 30)[3])(keys))
+    base = draw(make_env_spec(make_env_config("approach3", slope_box=box)))
+    mirrored = draw(make_env_spec(make_env_config("approach3", slope_box=box, slope_box_mirrored=True)))
+    flipped = mirrored[:, 0] < 0
+    assert 0.42 < flipped.mean() < 0.58, flipped.mean()  # binomial(512, 0.5): sd 0.022
+    np.testing.assert_array_equal(mirrored[:, 1], base[:, 1])
+    np.testing.assert_array_equal(mirrored[~flipped], base[~flipped])
+    np.testing.assert_array_equal(mirrored[flipped, 0], -base[flipped, 0])
+    both = draw(make_env_spec(make_env_config("approach3", slope_box=box, slope_box_mirrored=True,
+                                              flat_fraction=0.3)))
+    flat = np.all(both == 0.0, axis=1)
+    np.testing.assert_array_equal(both[~flat], mirrored[~flat])
+    with pytest.raises(ValueError, match=r"slope_box_mirrored = True: mirrors slope_box's tilts"):
+        make_env_config(slope_box_mirrored=True)
+
+
 def test_flat_floor_pushes_have_their_own_range_and_rate():
     """flat_push_*: a flat floor's pushes start at flat_push_probability with magnitudes in
     the flat range (scaled by the level as the other range is); a sloped floor's keep

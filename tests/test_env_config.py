@@ -34,8 +34,9 @@ def test_field_names_are_unique_across_sub_configs():
     assert tuple(FIELD_SECTION) == tuple(names)
     assert {f.name for f in dataclasses.fields(EnvConfig)} == set(TOP_LEVEL) | set(SECTIONS)
     # the flat EnvConfig's fields, all kept (70 + step_timing_bound, slope_box, flat_fraction,
-    # gate_open_cost, flat_push_force_min/max, flat_push_probability, gate_open_cost_slope)
-    assert len(names) == 78
+    # gate_open_cost, flat_push_force_min/max, flat_push_probability, gate_open_cost_slope,
+    # slope_box_mirrored)
+    assert len(names) == 79
 
 
 def test_layout_of_the_sub_configs():

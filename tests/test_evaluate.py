@@ -175,6 +175,8 @@ def test_swing_changes_of_a_timing_action():
     # step, lengthened to 55 + 30; in 240 ticks steps 1 and 2 begin (ticks 140, 225) and
     # step 3 is the next not begun: 3 swings changed by the bound, over the plan's steps
     assert res["swing_change_ticks_mean"][0] * res["num_steps"][0] == pytest.approx(3 * bound, rel=1e-6)
+    change = res["plan_ss_ticks"][0] - res["nominal_ss_ticks"][0]  # the recorded episode's, per step
+    assert sorted(change.tolist())[-3:] == [bound] * 3 and np.count_nonzero(change) == 3
 
 
 def test_residual_observer_flags_the_push_and_stays_quiet_otherwise(episodes):

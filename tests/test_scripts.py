@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -99,3 +100,30 @@ def test_trace_push_names_a_bad_flag(argv, message):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert message in out.stderr
+
+
+def test_gait_bias_by_hand():
+    """scripts/gait_bias.py's per-foot means on a made-up plan: a walk along +y (yaw 90
+    deg), every left footstep 2 cm further left and 1 cm further ahead (world -x and +y),
+    every right one 4 cm to the right, swings +6 ticks on left-support steps, -2 on right;
+    the initial stance (footsteps 0, 1) and the padding past num_steps are ignored."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("gait_bias", os.path.join(REPO, "scripts", "gait_bias.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    n, s = 8, 10
+    left = np.array([j % 2 == 0 for j in range(s)])
+    nominal = np.zeros((s, 3))
+    nominal[:, 1] = 0.25 * np.arange(s)
+    nominal[:, 2] = np.pi / 2  # facing +y: the robot's left is world -x
+    plan = nominal.copy()
+    plan[2:, 0] += np.where(left[2:], -0.02, 0.04)  # left: 2 cm to its left; right: 4 cm to its right
+    plan[2:, 1] += np.where(left[2:], 0.01, 0.0)  # left: 1 cm ahead
+    plan[n:] += 5.0  # padding: must not count
+    plan[:2] += 3.0  # the initial stance: must not count
+    nominal_ss = np.full(s, 70)
+    plan_ss = nominal_ss + np.where(left, 6, -2)
+    out = mod.gait_bias(plan, nominal, left, plan_ss, nominal_ss, n)
+    assert out["left"] == {"forward_cm": 1.0, "lateral_cm": 2.0, "swing_change_ticks": 6.0, "footsteps": 3}
+    assert out["right"] == {"forward_cm": 0.0, "lateral_cm": -4.0, "swing_change_ticks": -2.0, "footsteps": 3}

@@ -185,6 +185,10 @@ def sample_episode(spec: EnvSpec, key, level, slope=None):
     if box and cfg.disturbance.disturbances:  # one scenario's family, signed, level-free
         sampled = jax.random.uniform(k_tx, (2,), minval=jnp.array([box[0], box[2]], jnp.float32),
                                      maxval=jnp.array([box[1], box[3]], jnp.float32))
+        if cfg.disturbance.slope_box_mirrored:  # the floor's mirror image about the walking
+            # plane in half the episodes (key folded from k_ty: the other draws stay)
+            mirror = jax.random.bernoulli(jax.random.fold_in(k_ty, 2), 0.5)
+            sampled = sampled.at[0].multiply(jnp.where(mirror, -1.0, 1.0))
     else:  # the level's magnitude on each axis, its sign random
         lo, hi = curriculum.slope_range(level, cfg)
         mag = jax.random.uniform(k_tx, (2,), minval=lo, maxval=hi)

@@ -194,6 +194,13 @@ class DisturbanceConfig:
     # (x_lo, x_hi, y_lo, y_hi), rad, signed: every episode's tilt uniform in that box
     # whatever the level, to train on one scenario's family (e.g. around Sim 3's slope)
     slope_box: tuple = ()
+    # not the report's: with slope_box, half the episodes (at random) get the box's tilt
+    # about x negated, the mirror image of the scenario's floor about the walking plane
+    # (the tilt about y kept). The policy does not observe the slope, and one fixed tilt
+    # rewards a fixed sideways bias in footsteps and swing times that it then carries onto
+    # flat floors; both mirror images make any fixed bias cost as much as it earns.
+    # False draws no extra key (the episode draws are those without it, bit for bit)
+    slope_box_mirrored: bool = False
     # the share of training episodes on flat ground (slope zero, pushes as drawn), so that an
     # agent trained on a slope family also sees where nothing calls for moving the plan;
     # 0 draws no extra key (the episode draws are those without it, bit for bit)
@@ -227,6 +234,8 @@ class DisturbanceConfig:
                                         "within (-0.5, 0.5) rad")
             if box[0] > box[1] or box[2] > box[3]:
                 fail(self, "slope_box", "needs x_lo <= x_hi and y_lo <= y_hi")
+        elif self.slope_box_mirrored:
+            fail(self, "slope_box_mirrored", "mirrors slope_box's tilts: set a slope_box too")
 
 
 _DISTURBANCE_RULES = {
