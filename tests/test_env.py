@@ -493,3 +493,16 @@ def test_gate_cost_follows_the_episodes_floor():
         state = step(reset(jax.random.PRNGKey(0), jnp.array(slope)), open_gate)
         charged[name] = float(state.metrics["reward/gate"])
     assert charged == {"flat": pytest.approx(-5.0), "sloped": pytest.approx(-1.5)}
+
+
+def test_timing_cost_charges_the_applied_timing_entry():
+    """A step-timing entry of 0.5 is charged timing_change_cost x 0.25 by the env's reward;
+    0 is free; the hybrid's shut gate applies no timing and is charged nothing."""
+    env = FootstepEnv(make_env_config("hybrid_timing", disturbances=False, timing_change_cost=2.0))
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(0))
+    charged = {}  # layout: dx, dy, dtheta, timing, gate (logit: > 0 open)
+    for name, action in (("open", [0.0, 0.0, 0.0, 0.5, 10.0]), ("nominal", [0.0, 0.0, 0.0, 0.0, 10.0]),
+                         ("shut", [0.0, 0.0, 0.0, 0.5, -10.0])):
+        charged[name] = float(step(state, jnp.array(action)).metrics["reward/timing"])
+    assert charged == {"open": pytest.approx(-0.5), "nominal": 0.0, "shut": 0.0}

@@ -215,6 +215,22 @@ def test_gate_cost_on_sloped_floors_is_its_own():
         make_env_config("hybrid", gate_open_cost_slope=-1.0)
 
 
+def test_timing_change_cost_by_hand():
+    """r_timing = -c u^2 on the applied timing entry: 0 at the default cost and at u = 0,
+    -0.5 at c = 2, u = 0.5, the same for -0.5, -2 at u = 1; the total moves by the term."""
+    cfg = make_env_config("approach3_timing", timing_change_cost=2.0)
+    assert r(timing=0.5)["timing"] == 0.0  # the default cost
+    assert r(cfg)["timing"] == 0.0  # nominal timing
+    assert r(cfg, timing=0.5)["timing"] == pytest.approx(-0.5)
+    assert r(cfg, timing=-0.5)["timing"] == pytest.approx(-0.5)
+    assert r(cfg, timing=1.0)["timing"] == pytest.approx(-2.0)
+    assert r(cfg)["total"] - r(cfg, timing=1.0)["total"] == pytest.approx(2.0, rel=1e-5)
+    with pytest.raises(ValueError, match="timing_change_cost = 1.0: charges the step-timing entry"):
+        make_env_config("approach3", timing_change_cost=1.0)
+    with pytest.raises(ValueError, match=r"RewardConfig.timing_change_cost = -1.0"):
+        make_env_config("approach3_timing", timing_change_cost=-1.0)
+
+
 def test_floor():
     # feet collision (-1500), DS action a'a = 8e-4, CoM velocity off by 1 m/s in x and y
     # (Ker ~ 0), feet 0.05 m apart (fs1 ~ -10), next footstep 1 m from the original (fs2 ~ 0)

@@ -463,7 +463,7 @@ def reward_inputs(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks
         next_footstep=geometry.rel_pose(support_pose, cs.plan.pose[nxt])[:2],
         next_footstep_orig=geometry.rel_pose(support_pose, state.nominal_plan.pose[nxt])[:2],
         ang_mom=track.ang_mom[:2], ang_mom_des=track.ang_mom_des[:2], gate=act.gate,
-        sloped_floor=~flat_floor(state.disturbance.slope))
+        sloped_floor=~flat_floor(state.disturbance.slope), timing=act.timing * act.gate)
 
 
 def step_metrics(terms: dict, outcome: Outcome, level, push_onset, ticks: Ticks, act: Action, disp_info,

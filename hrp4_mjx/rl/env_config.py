@@ -143,6 +143,13 @@ class RewardConfig:
     # here lets it keep its gate open where acting pays. The slope is the episode's, which
     # the reward may know and the policy does not observe.
     gate_open_cost_slope: float | None = None
+    # not the report's (it has no timing action): charged on every agent step as
+    # -this x u^2, u in [-1, 1] the step-timing entry applied (0 with the gate shut). The
+    # entry is otherwise free, and trained timing agents walk quiet flat ground with every
+    # left-support step lengthened and every right-support one shortened; a push toward
+    # the lengthened step's swing side then comes while that swing cannot be cut short
+    # (docs/gpu_training.md, the sixth set). 0 (the default): the timing is free.
+    timing_change_cost: float = 0.0
     action_damping: float = 1e-3  # the 1e-3 in eq. 8
     terminated_penalty: float = -300.0
     penalty_mpc_inaccurate: float = 1.0
@@ -173,6 +180,7 @@ _REWARD_RULES = {
        for name in ("sigma_vel_ref", "sigma_ang_mom", "sigma_footstep", "sigma_footstep_bonus")},
     "action_damping": non_negative,
     "gate_open_cost": non_negative,
+    "timing_change_cost": non_negative,
     "gate_open_cost_slope": optional(non_negative, "= gate_open_cost"),
 }
 
@@ -388,6 +396,10 @@ class EnvConfig:
                 raise ValueError(f"EnvConfig.reward.{name} = {cost!r}: charges an open hybrid gate, and "
                                  f"this config has none (action.gate = False; use a hybrid preset, or "
                                  f"{unset})")
+        if self.reward.timing_change_cost and not self.action.step_timing_bound:
+            raise ValueError(f"EnvConfig.reward.timing_change_cost = {self.reward.timing_change_cost!r}: "
+                             "charges the step-timing entry, and this config has none "
+                             "(action.step_timing_bound = 0; use a timing preset, or 0)")
 
     def replace(self, **changes) -> "EnvConfig":
         """A copy with `changes`: flat field names (routed to their sub-config, FIELD_SECTION)

@@ -7,6 +7,7 @@ the set of names is `REWARD_NAMES` whatever the config (gated-off terms are 0), 
 metrics pytree has the same structure in every approach.
 
     R = r_state + r_phase + r_cp + r_CoM + r_fs1 + r_fs2 [+ r_L]          (6), (18)
+        [+ r_gate + r_timing]   (not the report's: 0 at the default costs)
     total = max(R, cfg.reward.reward_floor)
 
 Kernel (eq. 13): Ker_v(e) = w_v exp(-(e / sigma_v)^2).
@@ -39,7 +40,7 @@ from hrp4_mjx.rl import terminations as terminations_lib
 from hrp4_mjx.rl.env_config import EnvConfig
 
 REWARD_NAMES = ("state", "phase", "checkpoint", "com_vel", "footstep_close", "footstep_bonus",
-                "ang_mom", "gate", "total")
+                "ang_mom", "gate", "timing", "total")
 
 
 @struct.dataclass
@@ -81,6 +82,10 @@ class RewardInputs:
     Gate (r_gate, not in the report):
       gate: () float 0/1, the hybrid's gate this step (default 1: a policy without one).
       sloped_floor: () bool, the episode's floor is tilted (gate_open_cost_slope applies).
+
+    Step timing (r_timing, not in the report):
+      timing: () float in [-1, 1], the step-timing entry applied this step (0 without a
+        timing action, or with the gate shut).
     """
 
     terminations: dict
@@ -101,6 +106,7 @@ class RewardInputs:
     # the hybrid's gate b in {0, 1} this step (1 for a policy without a gate): r_gate
     gate: jnp.ndarray | float = 1.0
     sloped_floor: jnp.ndarray | bool = False
+    timing: jnp.ndarray | float = 0.0
 
 
 def _f32(x):
@@ -217,6 +223,13 @@ def gate_reward(cfg: EnvConfig, gate, sloped_floor=False):
     return -_f32(cost) * _f32(gate)
 
 
+def timing_reward(cfg: EnvConfig, timing):
+    """r_timing, (): -c x u^2, the cost of moving a swing's length (not in the report), with
+    c = timing_change_cost and u the applied step-timing entry in [-1, 1]. 0 with the
+    default cost; EnvConfig refuses a cost without a timing action."""
+    return -_f32(cfg.reward.timing_change_cost) * jnp.square(_f32(timing))
+
+
 def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
     """Every reward term of one env step by name, plus 'total'.
 
@@ -242,6 +255,7 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
         "ang_mom": (ang_mom_reward(cfg, inputs.ang_mom, inputs.ang_mom_des)
                     if cfg.reward.use_ang_mom_reward else zero),
         "gate": gate_reward(cfg, inputs.gate, inputs.sloped_floor),
+        "timing": timing_reward(cfg, inputs.timing),
     }
     terms = {k: jnp.where(jnp.isfinite(v), _f32(v), 0.0) for k, v in terms.items()}
     terms["total"] = jnp.maximum(sum(terms.values()), _f32(cfg.reward.reward_floor))
@@ -251,4 +265,4 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
 __all__ = ["REWARD_NAMES", "RewardInputs", "kernel", "state_reward", "swing_reward",
            "double_support_reward", "phase_reward", "checkpoint_reward", "com_vel_reward",
            "footstep_close_reward", "footstep_bonus_reward", "ang_mom_reward", "gate_reward",
-           "compute_rewards"]
+           "timing_reward", "compute_rewards"]
