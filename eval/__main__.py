@@ -574,7 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="the episodes' seed")
     p.add_argument("--episode", type=_int_at_least(0), default=0,
                    help="which episode of the seed: the one of this index in `scenario`'s "
-                        "metrics.json (failed_episodes) for the same seed")
+                        "metrics.json (failed_episodes) for the same seed, checkpoint and "
+                        "residual flags (a deterministic agent)")
     p.add_argument("--residual-gate", action="store_true",
                    help="the agent acts only while the residual observer flags a disturbance")
     p.add_argument("--residual-threshold", type=_positive_float, default=None,

@@ -25,21 +25,24 @@ def gait_bias(plan_pose, nominal_pose, support_left, plan_ss, nominal_ss, num_st
     plan_pose, nominal_pose: (S, 3) footstep [x, y, yaw] in the world; support_left: (S,)
     True where footstep j is the left foot's; plan_ss, nominal_ss: (S,) single-support
     ticks of step j (the other foot swings); num_steps: the plan's real steps. Footsteps 0
-    and 1 (the initial stance) are left out. Returns {"left"|"right": {"forward_cm",
-    "lateral_cm", "swing_change_ticks", "footsteps"}}."""
+    and 1 (the initial stance) are left out of the offsets, steps 0 and n - 1 (no swing)
+    out of the swing changes. Returns {"left"|"right": {"forward_cm", "lateral_cm",
+    "footsteps", "swing_change_ticks", "swings"}}, "left" meaning left-support steps."""
     n = int(num_steps)
     d = np.asarray(plan_pose)[2:n, :2] - np.asarray(nominal_pose)[2:n, :2]
     yaw = np.asarray(nominal_pose)[2:n, 2]
     forward = np.cos(yaw) * d[:, 0] + np.sin(yaw) * d[:, 1]
     lateral = -np.sin(yaw) * d[:, 0] + np.cos(yaw) * d[:, 1]
-    swing = (np.asarray(plan_ss) - np.asarray(nominal_ss))[2:n]
-    left = np.asarray(support_left, bool)[2:n]
+    swing = (np.asarray(plan_ss) - np.asarray(nominal_ss))[1:n - 1]
+    support_left = np.asarray(support_left, bool)
+    left, swing_left = support_left[2:n], support_left[1:n - 1]
     out = {}
-    for side, mask in (("left", left), ("right", ~left)):
+    for side, mask, swing_mask in (("left", left, swing_left), ("right", ~left, ~swing_left)):
         out[side] = {"forward_cm": round(100 * float(forward[mask].mean()), 2),
                      "lateral_cm": round(100 * float(lateral[mask].mean()), 2),
-                     "swing_change_ticks": round(float(swing[mask].mean()), 2),
-                     "footsteps": int(mask.sum())}
+                     "footsteps": int(mask.sum()),
+                     "swing_change_ticks": round(float(swing[swing_mask].mean()), 2),
+                     "swings": int(swing_mask.sum())}
     return out
 
 
@@ -52,7 +55,7 @@ def main(out_path: str, checkpoints: list[str]) -> None:
             agent = evaluate.nominal_agent("approach3_timing")
         else:
             agent = evaluate.load_agent(ck)
-        m, res = evaluate.run_scenario(agent, "sim1_quiet", 1, seed=0, record=1, eval_plan="straight")
+        m, res = evaluate.run_scenario(agent, "sim1_quiet", 1, seed=0, record=1)  # the straight plan
         bias = gait_bias(res["plan_pose"][0], res["nominal_pose"][0], res["plan_support_left"][0],
                          res["plan_ss_ticks"][0], res["nominal_ss_ticks"][0], res["num_steps"][0])
         rows.append({"agent": agent.name, "checkpoint": ck, "success": bool(m["successes"]), **bias})

@@ -19,6 +19,13 @@ import numpy as np
 PHASES = 14  # agent steps 40-53: one gait cycle (two steps of 40 + 30 ticks)
 
 
+def footstep_at_push(step_index, push_step: int) -> int:
+    """The plan step under way when a push loaded at agent step `push_step` acts: the push
+    acts from that agent step's first tick, and an evaluation trace's step_index (one per
+    agent step) is the step at the END of each agent step, so the one before it."""
+    return int(np.ravel(step_index[push_step - 1])[0])
+
+
 def main(force: float, direction: float, checkpoints: list[str]) -> None:
     from hrp4_mjx.harness import evaluate
 
@@ -35,7 +42,7 @@ def main(force: float, direction: float, checkpoints: list[str]) -> None:
         print(f"{ck} ({agent.name}): {force:g} N toward {direction:g} deg, "
               f"{int(res['success'].sum())} of {PHASES} phases completed")
         for e in range(PHASES):
-            j = int(np.ravel(index[e, 40 + e])[0])
+            j = footstep_at_push(index[e], 40 + e)
             left = bool(res["plan_support_left"][e][j])
             change = int(res["plan_ss_ticks"][e][j] - res["nominal_ss_ticks"][e][j])
             print(f"  push at agent step {40 + e}: {'completed' if res['success'][e] else 'FAILED   '} "

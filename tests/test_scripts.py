@@ -102,16 +102,22 @@ def test_trace_push_names_a_bad_flag(argv, message):
     assert message in out.stderr
 
 
+def _script_module(name):
+    """scripts/<name>.py imported as a module (its pure functions; main() is not run)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, os.path.join(REPO, "scripts", f"{name}.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def test_gait_bias_by_hand():
     """scripts/gait_bias.py's per-foot means on a made-up plan: a walk along +y (yaw 90
     deg), every left footstep 2 cm further left and 1 cm further ahead (world -x and +y),
     every right one 4 cm to the right, swings +6 ticks on left-support steps, -2 on right;
     the initial stance (footsteps 0, 1) and the padding past num_steps are ignored."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("gait_bias", os.path.join(REPO, "scripts", "gait_bias.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script_module("gait_bias")
     n, s = 8, 10
     left = np.array([j % 2 == 0 for j in range(s)])
     nominal = np.zeros((s, 3))
@@ -122,8 +128,21 @@ def test_gait_bias_by_hand():
     plan[2:, 1] += np.where(left[2:], 0.01, 0.0)  # left: 1 cm ahead
     plan[n:] += 5.0  # padding: must not count
     plan[:2] += 3.0  # the initial stance: must not count
-    nominal_ss = np.full(s, 70)
-    plan_ss = nominal_ss + np.where(left, 6, -2)
+    nominal_ss = np.where((np.arange(s) == 0) | (np.arange(s) >= n - 1), 0, 40)  # as a plan's
+    plan_ss = np.where(nominal_ss > 0, nominal_ss + np.where(left, 6, -2), 0)
     out = mod.gait_bias(plan, nominal, left, plan_ss, nominal_ss, n)
-    assert out["left"] == {"forward_cm": 1.0, "lateral_cm": 2.0, "swing_change_ticks": 6.0, "footsteps": 3}
-    assert out["right"] == {"forward_cm": 0.0, "lateral_cm": -4.0, "swing_change_ticks": -2.0, "footsteps": 3}
+    # swings: steps 1..6 (step 1, right support, swings; step 7 = n - 1 does not)
+    assert out["left"] == {"forward_cm": 1.0, "lateral_cm": 2.0, "footsteps": 3,
+                           "swing_change_ticks": 6.0, "swings": 3}
+    assert out["right"] == {"forward_cm": 0.0, "lateral_cm": -4.0, "footsteps": 3,
+                            "swing_change_ticks": -2.0, "swings": 3}
+
+
+def test_push_phases_names_the_step_under_way_at_the_push():
+    """scripts/push_phases.py: a push loaded at agent step k acts from its first tick, so
+    it lands in the plan step the trace records at the end of agent step k - 1."""
+    mod = _script_module("push_phases")
+    # steps at the end of agent steps 0..5: step 4 until agent step 2 ends, then step 5
+    index = np.array([[4], [4], [4], [5], [5], [5]])
+    assert mod.footstep_at_push(index, 3) == 4  # step 3's first tick is still in step 4
+    assert mod.footstep_at_push(index, 4) == 5

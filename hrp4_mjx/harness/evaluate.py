@@ -441,8 +441,9 @@ def summarize(res: dict) -> dict:
 
 
 def failed_episodes(res: dict) -> list[dict]:
-    """Every episode that did not succeed: its index in the batch (the same episode for any
-    batch size: `episode_keys`), the agent steps it ran, and the reasons that ended it
+    """Every episode that did not succeed: its index in the batch (its reset key is the
+    same for any batch size: `episode_keys`; with a deterministic agent it is then the same
+    episode, to float tolerance), the agent steps it ran, and the reasons that ended it
     (empty for one cut off unfinished), so that a rendered or traced episode can be matched
     to its evaluation."""
     return [{"episode": int(e), "agent_steps": int(res["steps"][e]),

@@ -148,7 +148,9 @@ class RewardConfig:
     # entry is otherwise free, and trained timing agents walk quiet flat ground with every
     # left-support step lengthened and every right-support one shortened; a push toward
     # the lengthened step's swing side then comes while that swing cannot be cut short
-    # (docs/gpu_training.md, the sixth set). 0 (the default): the timing is free.
+    # (docs/gpu_training.md, the sixth set). It charges the entry, not the plan's
+    # deviation: a hybrid that sets a swing and then shuts its gate keeps the change
+    # uncharged. 0 (the default): the timing is free.
     timing_change_cost: float = 0.0
     action_damping: float = 1e-3  # the 1e-3 in eq. 8
     terminated_penalty: float = -300.0
@@ -206,7 +208,8 @@ class DisturbanceConfig:
     # about x negated, the mirror image of the scenario's floor about the walking plane
     # (the tilt about y kept). The policy does not observe the slope, and one fixed tilt
     # rewards a fixed sideways bias in footsteps and swing times that it then carries onto
-    # flat floors; both mirror images make any fixed bias cost as much as it earns.
+    # flat floors; a bias that pays on one image is charged on the other (the plans and
+    # their first swing foot are not mirrored, so the two are near mirror images only).
     # False draws no extra key (the episode draws are those without it, bit for bit)
     slope_box_mirrored: bool = False
     # the share of training episodes on flat ground (slope zero, pushes as drawn), so that an
