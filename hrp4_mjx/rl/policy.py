@@ -229,11 +229,18 @@ def make_policy_network(
     action_layer_bias: bool = False,
     obs_key: str = "state",
     zero_action_layer: bool = False,
+    mirror: tuple | None = None,
 ) -> networks.FeedForwardNetwork:
     """brax FeedForwardNetwork around PolicyMLP, as brax's `networks.make_policy_network`
     (tanh_normal branch): init(key) -> params; apply(normalizer_params, params, obs (B, obs)
     or a Mapping with `obs_key`) -> (B, param_size) distribution parameters.
-    kernel_init None: lecun_uniform, brax's default. zero_action_layer: see PolicyMLP."""
+    kernel_init None: lecun_uniform, brax's default. zero_action_layer: see PolicyMLP.
+
+    mirror: None, or (obs_index, obs_sign, param_sign) from `mirror.policy_mirror`: the
+    policy is then mirror-symmetric by construction, out(o) = (f(o) + param_sign x
+    f(o[obs_index] x obs_sign)) / 2 with f the MLP (each on the normalised observation), so
+    out(mirror(o)) = param_sign x out(o) for every parameter set. The same parameters serve
+    with or without it: an agent trained without can be evaluated (or trained on) with it."""
     module = PolicyMLP(
         layer_sizes=list(hidden_layer_sizes) + [param_size],
         activation=activation,
@@ -244,12 +251,16 @@ def make_policy_network(
 
     def apply(processor_params, policy_params, obs):
         if isinstance(obs, Mapping):
-            obs = preprocess_observations_fn(
-                obs[obs_key], networks.normalizer_select(processor_params, obs_key)
-            )
-        else:
-            obs = preprocess_observations_fn(obs, processor_params)
-        return module.apply(policy_params, obs)
+            obs, processor_params = obs[obs_key], networks.normalizer_select(processor_params, obs_key)
+
+        def mlp(raw):
+            return module.apply(policy_params, preprocess_observations_fn(raw, processor_params))
+
+        if mirror is None:
+            return mlp(obs)
+        obs_index, obs_sign, param_sign = (jnp.asarray(m) for m in mirror)
+        # mirrored before the normaliser, whose statistics are the raw observations'
+        return 0.5 * (mlp(obs) + param_sign * mlp(obs[..., obs_index] * obs_sign))
 
     dummy_obs = jnp.zeros((1, networks._get_obs_state_size(obs_size, obs_key)))
     return networks.FeedForwardNetwork(init=lambda key: module.init(key, dummy_obs), apply=apply)
@@ -270,6 +281,7 @@ def _make_networks(
     value_network_kernel_init_fn: Callable[..., Any],
     value_network_kernel_init_kwargs: Mapping[str, Any] | None,
     zero_action_layer: bool,
+    mirror: tuple | None,
 ) -> ppo_networks.PPONetworks:
     policy_network = make_policy_network(
         dist.param_size,
@@ -281,6 +293,7 @@ def _make_networks(
         action_layer_bias=action_layer_bias,
         obs_key=policy_obs_key,
         zero_action_layer=zero_action_layer,
+        mirror=mirror,
     )
     value_network = networks.make_value_network(
         observation_size,
@@ -319,11 +332,13 @@ def make_standard_ppo_networks(
     value_network_kernel_init_kwargs: Mapping[str, Any] | None = None,
     zero_action_layer: bool = False,
     var_scale: float = 1.0,
+    mirror: tuple | None = None,
 ) -> ppo_networks.PPONetworks:
     """brax's make_ppo_networks (tanh_normal) with the report's architecture: policy and
     value MLPs 2x64 tanh, no bias on the policy's action layer (value net: brax's, biased).
     Policy output (B, 2 * action_size) = [loc, scale_raw]; value output (B,). var_scale
-    multiplies the Gaussian's std (brax's NormalTanhDistribution's)."""
+    multiplies the Gaussian's std (brax's NormalTanhDistribution's); mirror makes the policy
+    mirror-symmetric (make_policy_network)."""
     return _make_networks(
         distribution.NormalTanhDistribution(event_size=action_size, min_std=min_std, var_scale=var_scale),
         observation_size,
@@ -339,6 +354,7 @@ def make_standard_ppo_networks(
         value_network_kernel_init_fn,
         value_network_kernel_init_kwargs,
         zero_action_layer,
+        mirror,
     )
 
 
@@ -359,11 +375,13 @@ def make_hybrid_ppo_networks(
     value_network_kernel_init_kwargs: Mapping[str, Any] | None = None,
     zero_action_layer: bool = False,
     var_scale: float = 1.0,
+    mirror: tuple | None = None,
 ) -> ppo_networks.PPONetworks:
     """PPO networks with the HybridGaussianBernoulli distribution. action_size = n + 1 (the
     env's, gate last). Policy output (B, 2n + 1) = [loc, scale_raw, gate_logit] from one
     bias-free action layer (set action_layer_bias=True to give the gate a learnable base
-    rate); value output (B,). var_scale multiplies the Gaussian's std."""
+    rate); value output (B,). var_scale multiplies the Gaussian's std; mirror makes the
+    policy mirror-symmetric (make_policy_network)."""
     return _make_networks(
         HybridGaussianBernoulli(event_size=action_size, min_std=min_std, var_scale=var_scale),
         observation_size,
@@ -379,4 +397,5 @@ def make_hybrid_ppo_networks(
         value_network_kernel_init_fn,
         value_network_kernel_init_kwargs,
         zero_action_layer,
+        mirror,
     )

@@ -89,6 +89,11 @@ class TrainConfig:
     # a bias on the policy's action layer (the report has none): with the hybrid head it
     # gives the gate a base rate of its own, so that p(act) can start away from 0.5
     action_layer_bias: bool = False
+    # a policy symmetric about the sagittal plane by construction (mirror.py): its output is
+    # the average of the network on the observation and, mirrored back, on its mirror image,
+    # so it acts on a right-support step as it does, mirrored, on a left-support one. Not the
+    # report's; the parameters are the same, so init_from may start it from any agent
+    mirror_symmetric: bool = False
     # a run or agent folder whose newest checkpoint starts this run (a new run only; --resume
     # restores the run's own): hidden layers, value network and observation normaliser
     # copied, the action layer's Gaussian columns copied; a standard agent into a hybrid
@@ -174,18 +179,20 @@ _TRAIN_RULES = {
 
 
 def network_factory(env_cfg: EnvConfig, zero_action_layer: bool = False, exploration_std_scale: float = 1.0,
-                    action_layer_bias: bool = False):
+                    action_layer_bias: bool = False, mirror_symmetric: bool = False):
     """The report's networks: policy and value MLPs 2x64 tanh, no bias on the action layer
     (unless action_layer_bias); the hybrid Gaussian-Bernoulli head when the env has the
     gate. zero_action_layer only changes the initialisation (a restored checkpoint's
-    parameters replace it); exploration_std_scale scales the Gaussian's std (TrainConfig's)."""
+    parameters replace it); exploration_std_scale scales the Gaussian's std;
+    mirror_symmetric makes the policy symmetric about the sagittal plane (TrainConfig's)."""
     import functools
 
-    from hrp4_mjx.rl import policy
+    from hrp4_mjx.rl import mirror, policy
 
     make = policy.make_hybrid_ppo_networks if env_cfg.action.gate else policy.make_standard_ppo_networks
     return functools.partial(make, zero_action_layer=zero_action_layer, var_scale=exploration_std_scale,
-                             action_layer_bias=action_layer_bias)
+                             action_layer_bias=action_layer_bias,
+                             mirror=mirror.policy_mirror(env_cfg) if mirror_symmetric else None)
 
 
 def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
@@ -461,7 +468,7 @@ def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, sa
         run_evals=cfg.run_evals,
         seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
         network_factory=network_factory(env_cfg, cfg.zero_action_layer, cfg.exploration_std_scale,
-                                        cfg.action_layer_bias),
+                                        cfg.action_layer_bias, cfg.mirror_symmetric),
         restore_checkpoint_path=restore,
         restore_params=init_params,  # brax: these override restore_checkpoint_path (never both here)
         progress_fn=logger,
@@ -650,7 +657,8 @@ def load_networks(run_dir: str):
     # the std scale matters to sampled actions only; run folders before it had 1
     std_scale = saved["train"].get("exploration_std_scale", 1.0)
     networks = network_factory(env_cfg, exploration_std_scale=std_scale,
-                               action_layer_bias=saved["train"].get("action_layer_bias", False))(
+                               action_layer_bias=saved["train"].get("action_layer_bias", False),
+                               mirror_symmetric=saved["train"].get("mirror_symmetric", False))(
         env["observation_size"], env["action_size"], preprocess_observations_fn=preprocess)
     params = brax_checkpoint.load(found[0])
     return env_cfg, networks, params, found[1]
