@@ -18,6 +18,7 @@ from hrp4_mjx.rl.env_config import make_env_config
 from hrp4_mjx.rl.observation import (
     ANG_MOM_FIELDS,
     BASE_FIELDS,
+    TILT_FIELDS,
     TIMING_FIELDS,
     Measurement,
     ObsLayout,
@@ -25,7 +26,7 @@ from hrp4_mjx.rl.observation import (
     observe,
 )
 
-FULL_LAYOUT = ObsLayout(fields=BASE_FIELDS + ANG_MOM_FIELDS + TIMING_FIELDS, frame_stack=1)
+FULL_LAYOUT = ObsLayout(fields=BASE_FIELDS + ANG_MOM_FIELDS + TIMING_FIELDS + TILT_FIELDS, frame_stack=1)
 
 
 def _reflect_points(p):
@@ -65,23 +66,45 @@ def _world(key):
                        base_angvel=jax.random.normal(k[4], (3,)), ang_mom=jax.random.normal(k[5], (3,)))
     step_vrefs = vrefs + 0.01 * jax.random.normal(k[6], vrefs.shape)
     ang_mom_des = jax.random.normal(jax.random.fold_in(key, 9), (3,))
-    return plan, nominal, tick, meas, step_vrefs, ang_mom_des
+    gravity = 9.81 * jnp.array([-np.sin(0.02), np.cos(0.02) * np.sin(0.05), -np.cos(0.02) * np.cos(0.05)])
+    return plan, nominal, tick, meas, step_vrefs, ang_mom_des, gravity
 
 
 def test_observation_of_the_mirrored_world_is_the_mirrored_observation():
-    plan, nominal, tick, meas, step_vrefs, ang_mom_des = _world(jax.random.PRNGKey(0))
-    obs = observe(FULL_LAYOUT, plan, nominal, tick, meas, step_vrefs, ang_mom_des)
+    plan, nominal, tick, meas, step_vrefs, ang_mom_des, gravity = _world(jax.random.PRNGKey(0))
+    obs = observe(FULL_LAYOUT, plan, nominal, tick, meas, step_vrefs, ang_mom_des, gravity)
     mirrored_meas = Measurement(com_pos=_reflect_points(meas.com_pos), com_vel=_reflect_points(meas.com_vel),
                                 sole_pos=_reflect_points(meas.sole_pos)[::-1],  # [left, right] swap
                                 zmp=_reflect_points(meas.zmp), zmp_ref=_reflect_points(meas.zmp_ref),
                                 base_angvel=_reflect_rates(meas.base_angvel),
                                 ang_mom=_reflect_rates(meas.ang_mom))
     mirrored_obs = observe(FULL_LAYOUT, _reflect_plan(plan), _reflect_plan(nominal), tick, mirrored_meas,
-                           step_vrefs * jnp.array([1.0, -1.0, -1.0]), _reflect_rates(ang_mom_des))
+                           step_vrefs * jnp.array([1.0, -1.0, -1.0]), _reflect_rates(ang_mom_des),
+                           _reflect_points(gravity))
     index, sign = mirror.observation_mirror(FULL_LAYOUT)
     # the world is not trivially symmetric: the map has something to do
     assert np.abs(np.asarray(obs)[index] * sign - np.asarray(obs)).max() > 0.05
     np.testing.assert_allclose(mirrored_obs, np.asarray(obs)[index] * sign, atol=2e-6)
+
+
+def test_floor_tilt_reads_the_known_gravity_in_the_support_frame():
+    """Hand values: a floor tilted by 0.05 rad about x and 0.02 about y (the report's g'),
+    seen from a support footstep of yaw 0 and of yaw 90 deg; a flat floor reads 0."""
+    from hrp4_mjx.control.disturbances import tilted_gravity
+    from hrp4_mjx.control.plan import step_timing
+
+    plan, nominal, tick, meas, step_vrefs, _, _ = _world(jax.random.PRNGKey(0))
+    layout = ObsLayout(fields=BASE_FIELDS + TILT_FIELDS)
+    step = int(step_timing(plan, tick).index)  # the support footstep
+    g = tilted_gravity(9.81, 0.05, 0.02)
+    want = np.array([-np.sin(0.02), np.cos(0.02) * np.sin(0.05)])
+    for yaw, rotated in ((0.0, want), (np.pi / 2, np.array([want[1], -want[0]]))):
+        p = plan.replace(pose=plan.pose.at[step, 2].set(yaw))
+        got = layout.get(observe(layout, p, nominal, tick, meas, step_vrefs, gravity=g), "floor_tilt")
+        np.testing.assert_allclose(got, rotated, atol=1e-6)
+    vertical = jnp.array([0.0, 0.0, -9.81])
+    flat = layout.get(observe(layout, plan, nominal, tick, meas, step_vrefs, gravity=vertical), "floor_tilt")
+    np.testing.assert_allclose(flat, 0.0, atol=1e-7)
 
 
 def test_the_maps_are_involutions_over_stacked_frames():

@@ -332,6 +332,60 @@ def test_init_from_a_timing_agent_into_its_preset_drops_the_timing_exactly(agent
                                   make_env_config("approach3_learned_xi", frame_stack=4))
 
 
+@pytest.mark.parametrize("preset", ["approach3_timing", "approach3"])
+def test_init_from_into_a_run_with_the_floor_tilt_starts_as_the_source(preset):
+    """A shipped agent (no floor tilt) into a run that observes it (and, for approach3,
+    without the timing): the new entries get zero weights, so on any observation,
+    whatever its tilt entries, the policy and value are the source's; their normaliser
+    statistics start at mean 0, std FLOOR_TILT_PRIOR_STD, the others are copied."""
+    from brax.training.acme import running_statistics
+
+    from hrp4_mjx.rl.env import FootstepEnv
+    from hrp4_mjx.rl.observation import observation_layout
+
+    agent = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "agents",
+                         "approach3_timing_mix")
+    cfg = training.TrainConfig(preset=preset, env_overrides=(("frame_stack", 4), ("floor_tilt_obs", True)),
+                               init_from=agent)
+    env_cfg = cfg.env_config()
+    params, _ = training.init_params_from(agent, cfg, env_cfg)
+    src_cfg, src_nets, src_params, _ = training.load_networks(agent)
+    src_layout, dst_layout = observation_layout(src_cfg), observation_layout(env_cfg)
+    tilt = np.zeros(dst_layout.size, bool)
+    for frame in range(4):
+        tilt[dst_layout.slice("floor_tilt", frame)] = True
+    rng = np.random.default_rng(1)
+    src_obs = rng.normal(size=(16, src_layout.size)).astype(np.float32)
+    if preset == "approach3":  # the timing's entries at 0, as approach 3 sees them
+        timing = np.zeros(src_layout.size, bool)
+        for frame in range(4):
+            timing[src_layout.slice("step_timing", frame)] = True
+        src_obs[:, timing] = 0.0
+    kept = src_obs if preset == "approach3_timing" else src_obs[:, ~timing]
+    dst_obs = np.zeros((16, dst_layout.size), np.float32)
+    dst_obs[:, ~tilt] = kept
+    dst_obs[:, tilt] = rng.normal(size=(16, int(tilt.sum()))) * 0.1
+    np.testing.assert_allclose(np.asarray(params[0].mean)[tilt], 0.0)
+    np.testing.assert_allclose(np.asarray(params[0].std)[tilt], training.FLOOR_TILT_PRIOR_STD, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(params[0].mean)[~tilt][:8], np.asarray(src_params[0].mean)[:8])
+    sizes = FootstepEnv.sizes_only(env_cfg)
+    nets = training.network_factory(env_cfg)(sizes["observation_size"], sizes["action_size"],
+                                             preprocess_observations_fn=running_statistics.normalize)
+    cols = [0, 1, 2, 3, 4, 5, 6, 7] if preset == "approach3_timing" else [0, 1, 2, 4, 5, 6]
+    want = np.asarray(src_nets.policy_network.apply(src_params[0], src_params[1], jnp.asarray(src_obs)))
+    want = want[:, cols]
+    got = np.asarray(nets.policy_network.apply(params[0], params[1], jnp.asarray(dst_obs)))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(nets.value_network.apply(params[0], params[2], jnp.asarray(dst_obs))),
+        np.asarray(src_nets.value_network.apply(src_params[0], src_params[2], jnp.asarray(src_obs))),
+        rtol=1e-5, atol=1e-5)
+    # a source that observes the tilt into a run that does not, or another frame stack: refused
+    assert training._observation_entries(dst_layout, src_layout, drop_timing=False) is None
+    with pytest.raises(ValueError, match="may be dropped and the floor tilt added"):
+        training.init_params_from(agent, cfg, make_env_config(preset, frame_stack=2, floor_tilt_obs=True))
+
+
 def _ship_agent_script():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     path = os.path.join(root, "scripts", "ship_agent.py")

@@ -212,8 +212,10 @@ def start_episode(spec: EnvSpec, rng, key, cur: curriculum.CurriculumState, slop
     level = cur.level if cfg.levels.curriculum else jnp.asarray(cfg.levels.start_level, jnp.int32)
     walker, plan, plan_index, slope = sample_episode(spec, key, level, slope)
     l_des = _l_des_at(spec, plan_index, walker.controller.tick) if spec.l_des is not None else None
+    # the gravity the controller will know from the first agent step on (apply_action)
+    known = ctl.known_gravity(spec.ctrl, slope[0], slope[1], cfg.id_knows_slope)
     frame = observation.observe(spec.layout, walker.controller.plan, plan, walker.controller.tick,
-                                initial_measurement(spec), spec.pool_vrefs[plan_index], l_des)
+                                initial_measurement(spec), spec.pool_vrefs[plan_index], l_des, known)
     return EnvState(
         walker=walker, nominal_plan=plan, plan_index=plan_index, disturbance=quiet_disturbance(slope),
         curriculum=cur,
@@ -519,7 +521,7 @@ def observe_step(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks:
     meas = observation.measurement_from_ticks(ticks.info, track.ang_mom)
     frame = observation.observe(spec.layout, cs.plan, state.nominal_plan, cs.tick, meas,
                                 spec.pool_vrefs[state.plan_index],
-                                track.ang_mom_des if spec.l_des is not None else None)
+                                track.ang_mom_des if spec.l_des is not None else None, cs.gravity)
     return observation.push_frame(spec.layout, state.obs_history, frame)
 
 

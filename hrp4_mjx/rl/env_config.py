@@ -96,6 +96,10 @@ class ObservationConfig:
     """What an agent observes (observation.observation_layout)."""
 
     angular_momentum_obs: bool = False  # approach 4: add L about the support pivot and L_des
+    # add the floor's tilt: the horizontal part of the unit gravity the controller knows
+    # (the ID's, id_knows_slope), in the support foot's frame; 0 on a flat floor. Not the
+    # report's (its policy does not observe the slope); a robot knows it from its IMU
+    floor_tilt_obs: bool = False
     frame_stack: int = 1  # the seed code stacked 4 (used by training)
 
     def __post_init__(self):

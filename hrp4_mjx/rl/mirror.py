@@ -41,6 +41,7 @@ OBS_BLOCK_MIRROR = {
     "ang_mom": _PSEUDO,
     "ang_mom_des": _PSEUDO,
     "step_timing": ((0, 1), (1.0, 1.0)),  # the current and next swing's change: the same steps
+    "floor_tilt": ((0, 1), (1.0, -1.0)),  # gravity's (x, y), a polar vector: y flips
 }
 # action entry -> sign in the mirror image (no entry swaps with another)
 ACTION_MIRROR_SIGN = {"dx": 1.0, "dy": -1.0, "dtheta": -1.0, "xi": 1.0, "timing": 1.0, "gate": 1.0}

@@ -41,6 +41,9 @@ ANG_MOM_FIELDS = (("ang_mom", 3), ("ang_mom_des", 3))
 # with a step-timing action (cfg.action.step_timing_bound > 0): the relative change of the
 # current and of the next single support, (ss - nominal ss) / nominal ss (0 without a swing)
 TIMING_FIELDS = (("step_timing", 2),)
+# with cfg.observation.floor_tilt_obs: the horizontal part (x, y) of the unit gravity the
+# controller knows, in the support frame (sin of the floor's tilt; 0 on a flat floor)
+TILT_FIELDS = (("floor_tilt", 2),)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,9 +97,10 @@ class ObsLayout:
 
 def observation_layout(cfg: EnvConfig) -> ObsLayout:
     """The layout of an env of this config (approach 4 adds L, L_des, a step-timing action
-    the timing's change; frame_stack frames)."""
+    the timing's change, floor_tilt_obs the floor's tilt; frame_stack frames)."""
     fields = (BASE_FIELDS + (ANG_MOM_FIELDS if cfg.observation.angular_momentum_obs else ())
-              + (TIMING_FIELDS if cfg.action.step_timing_bound else ()))
+              + (TIMING_FIELDS if cfg.action.step_timing_bound else ())
+              + (TILT_FIELDS if cfg.observation.floor_tilt_obs else ()))
     return ObsLayout(fields=fields, frame_stack=cfg.observation.frame_stack)
 
 
@@ -130,13 +134,14 @@ def measurement_from_ticks(ticks, ang_mom) -> Measurement:
 
 
 def observe(layout: ObsLayout, plan: plan_lib.Plan, nominal_plan: plan_lib.Plan, tick, meas: Measurement,
-            step_vrefs, ang_mom_des=None):
+            step_vrefs, ang_mom_des=None, gravity=None):
     """One frame (layout.frame_size,) of the observation, non-finite entries replaced by 0.
 
     plan: the walker's (displaced) plan; nominal_plan: the episode's original one; tick:
     the controller's tick; step_vrefs (S, 3): the plan's reference velocity per step
     (the current step's is observed); ang_mom_des (3,): L_des at this tick (approach 4
-    layouts only).
+    layouts only); gravity (3,): the gravity the controller knows, world frame (layouts
+    with the floor tilt only).
     """
     timing = plan_lib.step_timing(plan, tick)
     support_pose = plan.pose[timing.index]
@@ -162,6 +167,9 @@ def observe(layout: ObsLayout, plan: plan_lib.Plan, nominal_plan: plan_lib.Plan,
         nominal_ss = nominal_plan.ss_ticks[steps].astype(jnp.float32)
         change = (plan.ss_ticks[steps].astype(jnp.float32) - nominal_ss) / jnp.maximum(nominal_ss, 1.0)
         blocks["step_timing"] = change
+    if "floor_tilt" in layout:
+        down = jnp.asarray(gravity, jnp.float32) / jnp.linalg.norm(gravity)
+        blocks["floor_tilt"] = geometry.in_frame(support_pose, down)[:2]
     obs = jnp.concatenate([blocks[name] for name in layout.names])
     return jnp.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
 
@@ -177,5 +185,5 @@ def first_stack(layout: ObsLayout, frame):
 
 
 __all__ = ["ObsLayout", "OBS_LAYOUT", "OBS_SIZE", "BASE_FIELDS", "ANG_MOM_FIELDS", "TIMING_FIELDS",
-           "observation_layout",
+           "TILT_FIELDS", "observation_layout",
            "Measurement", "measurement_from_ticks", "observe", "push_frame", "first_stack"]

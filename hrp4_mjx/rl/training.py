@@ -496,6 +496,10 @@ def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
     layers' biases, and the timing's loc and scale columns dropped, so the new run starts as
     the source agent would walk with its timing held at the nominal one.
 
+    A source without the floor-tilt observation into a run with it: the new entries get
+    zero weights in the first layers (the run starts as the source agent) and normaliser
+    statistics of mean 0 and std FLOOR_TILT_PRIOR_STD.
+
     ValueError, starting "init_from", names what does not match."""
     import numpy as np
 
@@ -511,16 +515,15 @@ def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
         raise ValueError(f"{where}: cannot load its newest checkpoint ({type(e).__name__}: {e})") from None
     drop_timing = bool(src_cfg.action.step_timing_bound) and not env_cfg.action.step_timing_bound
     src_layout, dst_layout = observation_layout(src_cfg), observation_layout(env_cfg)
-    # the source's observation entries, in this run's order (all of them unless drop_timing)
-    keep_obs = np.arange(src_layout.size)
-    if drop_timing and dataclasses.replace(
-            src_layout, fields=tuple(f for f in src_layout.fields if f[0] != "step_timing")) == dst_layout:
-        keep_obs = np.concatenate([np.arange(src_layout.size)[src_layout.slice(name, frame)]
-                                   for frame in range(dst_layout.frame_stack) for name in dst_layout.names])
-    if len(keep_obs) != dst_layout.size:
+    # for each of this run's observation entries, the source's entry it reads (-1: a new
+    # floor-tilt entry, which the source never saw)
+    src_of_dst = _observation_entries(src_layout, dst_layout, drop_timing)
+    if src_of_dst is None:
         raise ValueError(f"{where}: its observation has {src_layout.size} entries and this run's "
-                         f"{dst_layout.size} (frame_stack, the observation's flags and the "
-                         "step-timing action must match)")
+                         f"{dst_layout.size} ({src_layout.frame_stack} frames of {list(src_layout.names)} "
+                         f"there, {dst_layout.frame_stack} of {list(dst_layout.names)} here: frame_stack and "
+                         "the observation's flags must match; only the step-timing entries may be dropped "
+                         "and the floor tilt added)")
     src_normalize = bool(src_train.get("normalize_observations", True))
     if src_normalize != cfg.normalize_observations:
         raise ValueError(f"{where}: normalize_observations differs ({src_normalize} there, "
@@ -539,35 +542,86 @@ def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
     gauss_cols = gauss_cols + [len(src_cont) + i for i in gauss_cols]
     normalizer = src_params[0]
     # the normalised value of each dropped input at 0 (0 for the kept ones), folded into the
-    # first layers' biases by _drop_inputs
+    # first layers' biases by _remap_inputs
     dropped_at_zero = np.zeros(src_layout.size, np.float32)
-    if len(keep_obs) != src_layout.size:
-        dropped = np.setdiff1d(np.arange(src_layout.size), keep_obs)
-        if src_normalize:
-            mean, std = np.asarray(normalizer.mean), np.asarray(normalizer.std)
-            dropped_at_zero[dropped] = -mean[dropped] / std[dropped]
+    dropped = np.setdiff1d(np.arange(src_layout.size), src_of_dst)
+    if src_normalize and len(dropped):
+        mean, std = np.asarray(normalizer.mean), np.asarray(normalizer.std)
+        dropped_at_zero[dropped] = -mean[dropped] / std[dropped]
+    if len(dropped) or np.any(src_of_dst < 0):
         # brax keeps the statistics (of the observation's size) with or without normalisation
-        normalizer = normalizer.replace(**{k: jax.numpy.asarray(np.asarray(getattr(normalizer, k))[keep_obs])
-                                           for k in ("mean", "std", "summed_variance")})
+        normalizer = _remap_normalizer(normalizer, src_of_dst)
     sizes = FootstepEnv.sizes_only(env_cfg)
     nets = network_factory(env_cfg, action_layer_bias=cfg.action_layer_bias)(
         sizes["observation_size"], sizes["action_size"])
     fresh = nets.policy_network.init(jax.random.PRNGKey(cfg.seed))
-    policy = _copy_policy(_drop_inputs(src_params[1], keep_obs, dropped_at_zero), fresh, gauss_cols,
+    policy = _copy_policy(_remap_inputs(src_params[1], src_of_dst, dropped_at_zero), fresh, gauss_cols,
                           src_cfg.action.gate, env_cfg.action.gate, cfg.init_gate_logit, where)
-    value = _drop_inputs(src_params[2], keep_obs, dropped_at_zero)
+    value = _remap_inputs(src_params[2], src_of_dst, dropped_at_zero)
     return (normalizer, policy, value), src_step
 
 
-def _drop_inputs(net, keep_obs, dropped_at_zero):
-    """`net`'s params with its first layer reading only the inputs keep_obs, the others
-    held at their normalised value dropped_at_zero (0 for kept inputs) through its bias."""
+def _observation_entries(src_layout, dst_layout, drop_timing: bool):
+    """(dst_layout.size,) int: the source entry each of this run's observation entries
+    reads, frame by frame and block by block; -1 for a floor-tilt block the source lacks.
+    None where the layouts do not match that way (another block missing or extra, other
+    block sizes or frame stacks, step-timing entries dropped without drop_timing)."""
+    import numpy as np
+
+    src_sizes, dst_sizes = dict(src_layout.fields), dict(dst_layout.fields)
+    extra = set(src_sizes) - set(dst_sizes)
+    droppable = {"step_timing"} if drop_timing else set()
+    if (src_layout.frame_stack != dst_layout.frame_stack or extra - droppable
+            or any(src_sizes.get(n, dst_sizes[n]) != dst_sizes[n] for n in dst_sizes)
+            or set(dst_sizes) - set(src_sizes) - {"floor_tilt"}):
+        return None
+    entries = []
+    for frame in range(dst_layout.frame_stack):
+        for name in dst_layout.names:
+            if name in src_sizes:
+                entries.extend(range(src_layout.size)[src_layout.slice(name, frame)])
+            else:
+                entries.extend([-1] * dst_sizes[name])
+    return np.asarray(entries, np.int64)
+
+
+# the observation normaliser's std of a floor-tilt entry added by init_from, before the
+# running statistics move it: sin(3 deg), Sim 3's tilt, so that the normalised entry is
+# about +-1 on the training slopes (brax's running statistics of a long-trained source hold
+# a count of millions of observations, so a new entry's statistics barely move from there)
+FLOOR_TILT_PRIOR_STD = 0.05
+
+
+def _remap_normalizer(normalizer, src_of_dst):
+    """The source's running statistics in this run's entries (src_of_dst as returned by
+    _observation_entries): copied where read, mean 0 and std FLOOR_TILT_PRIOR_STD for a
+    new entry (its summed variance that std squared times the count)."""
+    import numpy as np
+
+    count = normalizer.count
+    count = float(count.hi) * 2.0**32 + float(count.lo) if hasattr(count, "hi") else float(count)
+    new = src_of_dst < 0
+    read = np.where(new, 0, src_of_dst)
+    prior = {"mean": 0.0, "std": FLOOR_TILT_PRIOR_STD, "summed_variance": FLOOR_TILT_PRIOR_STD ** 2 * count}
+    def remapped(k):
+        return np.where(new, prior[k], np.asarray(getattr(normalizer, k))[read]).astype(np.float32)
+
+    return normalizer.replace(**{k: jax.numpy.asarray(remapped(k))
+                                 for k in ("mean", "std", "summed_variance")})
+
+
+def _remap_inputs(net, src_of_dst, dropped_at_zero):
+    """`net`'s params with its first layer reading this run's inputs: row i of the new
+    kernel is the source's row src_of_dst[i] (zeros for a new entry, -1, so that it
+    changes nothing at the start); the dropped inputs are held at their normalised value
+    dropped_at_zero (0 for kept inputs) through the bias."""
     import numpy as np
 
     first = {k: np.asarray(v) for k, v in net["params"]["hidden_0"].items()}
-    if len(keep_obs) == first["kernel"].shape[0]:
+    if np.array_equal(src_of_dst, np.arange(first["kernel"].shape[0])):
         return net
-    first = {"kernel": first["kernel"][keep_obs], "bias": first["bias"] + dropped_at_zero @ first["kernel"]}
+    kernel = np.where((src_of_dst >= 0)[:, None], first["kernel"][np.maximum(src_of_dst, 0)], 0.0)
+    first = {"kernel": kernel.astype(np.float32), "bias": first["bias"] + dropped_at_zero @ first["kernel"]}
     return {**net, "params": {**net["params"],
                               "hidden_0": {k: jax.numpy.asarray(v) for k, v in first.items()}}}
 
