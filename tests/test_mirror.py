@@ -119,6 +119,42 @@ def test_the_maps_are_involutions_over_stacked_frames():
         assert index[sl].tolist() == [sl.start + 1, sl.start]
 
 
+@pytest.mark.parametrize("anti_collision", [False, True])
+def test_action_signs_mirror_what_the_action_does_to_the_plan(anti_collision):
+    """The action map checked against the code that applies an action: displacing and
+    retiming the mirror image of a plan with the mirrored action gives the mirror image
+    of the plan displaced and retimed with the action (saturation and the anti-collision
+    projection included, on steps of both support feet)."""
+    from hrp4_mjx.control.plan import step_timing
+    from hrp4_mjx.rl.displacement import displace_plan, retime_plan
+    from hrp4_mjx.rl.env import action_layout
+
+    box = {"collision_box_x": 0.12, "collision_box_y": 0.15} if anti_collision else {}
+    cfg = make_env_config("approach3_timing", anti_collision=anti_collision, **box)
+    plan, nominal, tick, *_ = _world(jax.random.PRNGKey(1))
+    signs = mirror.action_mirror(cfg)
+    layout = action_layout(cfg)
+    rng = np.random.default_rng(0)
+    moved = []
+    for t in (tick, tick + 60, tick + 120):  # single and double support, both feet
+        raw = jnp.asarray(rng.uniform(-1, 1, len(layout)), jnp.float32)
+        results = []
+        for p, n, a in ((plan, nominal, raw), (_reflect_plan(plan), _reflect_plan(nominal), raw * signs)):
+            timing = step_timing(p, t)
+            delta = a[:3] * jnp.array([0.3, 0.3, 0.5])  # large enough to saturate and collide
+            out, _ = displace_plan(p, n, timing, delta, jnp.float32(0.5), jnp.ones(()), cfg)
+            results.append(retime_plan(out, n, timing, a[layout["timing"]], jnp.ones(()), cfg))
+        want = _reflect_plan(results[0])
+        np.testing.assert_allclose(results[1].pose, want.pose, atol=1e-6)
+        np.testing.assert_array_equal(results[1].support_left, want.support_left)
+        np.testing.assert_array_equal(results[1].ss_ticks, want.ss_ticks)
+        np.testing.assert_array_equal(results[1].start_tick, want.start_tick)
+        # every action moved a footstep and, but for the last step, a swing
+        moved.append((float(np.abs(np.asarray(results[0].pose - plan.pose)).max()),
+                      bool(np.asarray(results[0].ss_ticks != plan.ss_ticks).any())))
+    assert all(m > 1e-3 for m, _ in moved) and sum(c for _, c in moved) >= 2, moved
+
+
 @pytest.mark.parametrize("preset, signs", [
     ("approach3", [1, -1, -1]),
     ("approach3_learned_xi", [1, -1, -1, 1]),

@@ -367,6 +367,14 @@ def test_init_from_into_a_run_with_the_floor_tilt_starts_as_the_source(preset):
     dst_obs[:, tilt] = rng.normal(size=(16, int(tilt.sum()))) * 0.1
     np.testing.assert_allclose(np.asarray(params[0].mean)[tilt], 0.0)
     np.testing.assert_allclose(np.asarray(params[0].std)[tilt], training.FLOOR_TILT_PRIOR_STD, rtol=1e-6)
+    # the summed variance agrees with that std at the source's count, so updates keep it
+    count = params[0].count
+    count = float(count.hi) * 2.0**32 + float(count.lo) if hasattr(count, "hi") else float(count)
+    assert count > 1e5
+    np.testing.assert_allclose(np.asarray(params[0].summed_variance)[tilt] / count,
+                               training.FLOOR_TILT_PRIOR_STD ** 2, rtol=1e-5)
+    np.testing.assert_array_equal(np.asarray(params[0].summed_variance)[~tilt][:8],
+                                  np.asarray(src_params[0].summed_variance)[:8])
     np.testing.assert_array_equal(np.asarray(params[0].mean)[~tilt][:8], np.asarray(src_params[0].mean)[:8])
     sizes = FootstepEnv.sizes_only(env_cfg)
     nets = training.network_factory(env_cfg)(sizes["observation_size"], sizes["action_size"],

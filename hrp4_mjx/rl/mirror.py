@@ -1,7 +1,7 @@
 """The walk's mirror image about the sagittal plane, on observations and actions.
 
-Reflecting the world in the support foot's x-z plane (y -> -y) maps a walk onto another
-walk of the same robot: the left foot becomes the right one, sideways offsets and yaws
+Reflecting the world in its x-z plane (y -> -y) maps a walk onto another walk of the
+same robot: the left foot becomes the right one, sideways offsets and yaws
 change sign, and angular velocities and momenta, being pseudo-vectors, change the sign
 of their x and z components and keep y. HRP-4's model and the controller are symmetric
 under it, so a policy that acts well in a state should act, mirrored, in the mirrored
@@ -12,8 +12,10 @@ to lengthen their left-support steps and shorten the right-support ones on flat 
 `observation_mirror(layout)` and `action_mirror(cfg)` give the map as index and sign
 vectors, ``mirrored = x[..., index] * sign``; the policy network
 (`policy.make_policy_network(mirror=...)`) uses them to make pi(M_o o) = M_a pi(o) hold
-exactly. Every observation is in the support foot's frame, so the map is one per block
-(OBS_BLOCK_MIRROR).
+exactly. Under that reflection the support foot's frame is reflected with the world
+(its yaw changes sign), so the entries in that frame map as the world's do, and the map is
+one per block (OBS_BLOCK_MIRROR); the angular momenta, which are in the world frame, map
+as pseudo-vectors there.
 """
 
 from __future__ import annotations
