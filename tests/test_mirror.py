@@ -6,7 +6,6 @@ must be observed as the map says. The policy is checked for pi(M o) = M pi(o) on
 parameters and observations, and the same parameters without the mirror must break it.
 """
 
-import json
 
 import jax
 import jax.numpy as jnp
@@ -212,39 +211,3 @@ def test_mirror_symmetric_policy_acts_mirrored_on_mirrored_observations(preset):
     a, _ = act(obs, key)
     am, _ = act(mobs, key)
     np.testing.assert_allclose(am, mirror.action_mirror(cfg) * a, atol=1e-5)
-
-
-def test_mirror_agent_script_switches_the_mirror_on_when_loaded(tmp_path):
-    """scripts/mirror_agent.py copies an agent with mirror_symmetric set, and load_networks
-    builds the policy its config.json names: the same parameters act mirror-symmetrically
-    in the copy only; a second mirroring and a folder without checkpoints are refused."""
-    import importlib.util
-    import os
-
-    from hrp4_mjx.rl.training import load_networks
-
-    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    path = os.path.join(repo, "scripts", "mirror_agent.py")
-    spec = importlib.util.spec_from_file_location("mirror_agent", path)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
-    src = os.path.join(repo, "agents", "approach3_timing")
-    out = script.mirror_agent(src, str(tmp_path / "sym"))
-    with open(os.path.join(out, "config.json")) as f:
-        saved = json.load(f)
-    assert saved["train"]["mirror_symmetric"] is True and saved["mirrored_from"] == os.path.normpath(src)
-    with pytest.raises(SystemExit, match="mirror-symmetric already"):
-        script.mirror_agent(out, str(tmp_path / "again"))
-    with pytest.raises(SystemExit, match="not a run or agent folder"):
-        script.mirror_agent(str(tmp_path), str(tmp_path / "none"))
-    cfg, plain, params, _ = load_networks(src)
-    _, sym, params_sym, _ = load_networks(out)
-    index, sign = mirror.observation_mirror(observation_layout(cfg))
-    obs = jax.random.normal(jax.random.PRNGKey(0), (8, len(index))) * 0.1
-    apply = lambda n, p, o: n.policy_network.apply(p[0], p[1], o)
-    psign = mirror.distribution_mirror(cfg)
-    mobs = obs[:, index] * sign
-    np.testing.assert_allclose(apply(sym, params_sym, mobs), psign * apply(sym, params_sym, obs), atol=1e-5)
-    np.testing.assert_allclose(apply(sym, params_sym, obs),
-                               0.5 * (apply(plain, params, obs) + psign * apply(plain, params, mobs)),
-                               atol=1e-6)

@@ -146,3 +146,38 @@ def test_push_phases_names_the_step_under_way_at_the_push():
     index = np.array([[4], [4], [4], [5], [5], [5]])
     assert mod.footstep_at_push(index, 3) == 4  # step 3's first tick is still in step 4
     assert mod.footstep_at_push(index, 4) == 5
+
+
+def test_mirror_agent_script_switches_the_mirror_on_when_loaded(tmp_path):
+    """scripts/mirror_agent.py copies an agent with mirror_symmetric set, and load_networks
+    builds the policy its config.json names: the same parameters act mirror-symmetrically
+    in the copy only; a second mirroring and a folder without checkpoints are refused."""
+    import json
+
+    import jax
+
+    from hrp4_mjx.rl import mirror
+    from hrp4_mjx.rl.observation import observation_layout
+    from hrp4_mjx.rl.training import load_networks
+
+    script = _script_module("mirror_agent")
+    src = os.path.join(REPO, "agents", "approach3_timing")
+    out = script.mirror_agent(src, str(tmp_path / "sym"))
+    with open(os.path.join(out, "config.json")) as f:
+        saved = json.load(f)
+    assert saved["train"]["mirror_symmetric"] is True and saved["mirrored_from"] == os.path.normpath(src)
+    with pytest.raises(SystemExit, match="mirror-symmetric already"):
+        script.mirror_agent(out, str(tmp_path / "again"))
+    with pytest.raises(SystemExit, match="not a run or agent folder"):
+        script.mirror_agent(str(tmp_path), str(tmp_path / "none"))
+    cfg, plain, params, _ = load_networks(src)
+    _, sym, params_sym, _ = load_networks(out)
+    index, sign = mirror.observation_mirror(observation_layout(cfg))
+    obs = jax.random.normal(jax.random.PRNGKey(0), (8, len(index))) * 0.1
+    apply = lambda n, p, o: n.policy_network.apply(p[0], p[1], o)
+    psign = mirror.distribution_mirror(cfg)
+    mobs = obs[:, index] * sign
+    np.testing.assert_allclose(apply(sym, params_sym, mobs), psign * apply(sym, params_sym, obs), atol=1e-5)
+    np.testing.assert_allclose(apply(sym, params_sym, obs),
+                               0.5 * (apply(plain, params, obs) + psign * apply(plain, params, mobs)),
+                               atol=1e-6)

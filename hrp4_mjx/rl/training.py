@@ -548,7 +548,7 @@ def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
     if src_normalize and len(dropped):
         mean, std = np.asarray(normalizer.mean), np.asarray(normalizer.std)
         dropped_at_zero[dropped] = -mean[dropped] / std[dropped]
-    if len(dropped) or np.any(src_of_dst < 0):
+    if not np.array_equal(src_of_dst, np.arange(src_layout.size)):  # as _remap_inputs decides
         # brax keeps the statistics (of the observation's size) with or without normalisation
         normalizer = _remap_normalizer(normalizer, src_of_dst)
     sizes = FootstepEnv.sizes_only(env_cfg)
@@ -603,6 +603,7 @@ def _remap_normalizer(normalizer, src_of_dst):
     new = src_of_dst < 0
     read = np.where(new, 0, src_of_dst)
     prior = {"mean": 0.0, "std": FLOOR_TILT_PRIOR_STD, "summed_variance": FLOOR_TILT_PRIOR_STD ** 2 * count}
+
     def remapped(k):
         return np.where(new, prior[k], np.asarray(getattr(normalizer, k))[read]).astype(np.float32)
 
