@@ -106,6 +106,15 @@ def test_floor_tilt_reads_the_known_gravity_in_the_support_frame():
     np.testing.assert_allclose(flat, 0.0, atol=1e-7)
 
 
+def test_floor_tilt_needs_a_controller_that_knows_the_slope():
+    """Without id_knows_slope the known gravity is vertical and the block would read 0 on
+    every floor: the config is refused, naming both keys."""
+    make_env_config("approach3_timing", floor_tilt_obs=True)  # the default knows the slope
+    make_env_config("approach3_timing", id_knows_slope=False)
+    with pytest.raises(ValueError, match=r"floor_tilt_obs = True.*id_knows_slope = False"):
+        make_env_config("approach3_timing", floor_tilt_obs=True, id_knows_slope=False)
+
+
 def test_the_maps_are_involutions_over_stacked_frames():
     layout = observation_layout(make_env_config("hybrid_timing", frame_stack=3))
     index, sign = mirror.observation_mirror(layout)

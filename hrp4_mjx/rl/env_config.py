@@ -407,6 +407,12 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.reward.timing_change_cost = {self.reward.timing_change_cost!r}: "
                              "charges the step-timing entry, and this config has none "
                              "(action.step_timing_bound = 0; use a timing preset, or 0)")
+        if self.observation.floor_tilt_obs and not self.id_knows_slope:
+            # the observed tilt is the gravity the controller knows: vertical when it is
+            # told nothing of the slope, so the block would read 0 on every floor
+            raise ValueError("EnvConfig.observation.floor_tilt_obs = True: observes the slope the "
+                             "controller knows, and this config tells it none (id_knows_slope = "
+                             "False, so the block would be 0 always); set one of them the other way")
 
     def replace(self, **changes) -> "EnvConfig":
         """A copy with `changes`: flat field names (routed to their sub-config, FIELD_SECTION)
