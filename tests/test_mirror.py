@@ -6,7 +6,6 @@ must be observed as the map says. The policy is checked for pi(M o) = M pi(o) on
 parameters and observations, and the same parameters without the mirror must break it.
 """
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
