@@ -209,6 +209,29 @@ def test_gate_p_act_after_pushes_and_on_quiet_walking(episodes):
     assert g["ratio"] == pytest.approx(np.mean(after) / np.mean(quiet), rel=1e-5)
 
 
+def test_push_sweep_gate_stats_split_by_force():
+    """A push sweep's p(act) per force pools the episodes of that force over directions
+    and phases, and nothing else: hand sums on a 2-direction x 2-force x 2-episode grid."""
+    grid = evaluate.push_sweep_grid([100.0, 300.0], 2, directions=2)
+    # episode order: direction-major, then force, then episode (grid.points x episodes):
+    # the 100 N episodes are 0, 1, 4 and 5
+    forces = [100, 100, 300, 300, 100, 100, 300, 300]
+    after_sum = np.array([0.1, 0.2, 1.0, 2.0, 0.3, 0.4, 3.0, 4.0])
+    after_n = np.array([1, 1, 2, 2, 1, 1, 2, 2], float)
+    quiet_sum = np.array([1.0, 1.0, 0.5, 0.5, 1.0, 1.0, 0.5, 0.5])
+    quiet_n = np.array([10, 10, 5, 5, 10, 10, 5, 5], float)
+    res = dict(p_act_after_push_sum=after_sum, p_act_after_push_n=after_n,
+               p_act_quiet_sum=quiet_sum, p_act_quiet_n=quiet_n)
+    rows = evaluate.push_gate_stats_by_force(grid, res)
+    assert [r["force_n"] for r in rows] == [100.0, 300.0]
+    low, high = rows
+    assert len(forces) == grid.episodes
+    assert low["after_push"] == pytest.approx(1.0 / 4) and low["after_push_steps"] == 4
+    assert low["quiet"] == pytest.approx(4.0 / 40) and low["quiet_steps"] == 40
+    assert high["after_push"] == pytest.approx(10.0 / 8) and high["quiet"] == pytest.approx(2.0 / 20)
+    assert high["ratio"] == pytest.approx((10.0 / 8) / (2.0 / 20))
+
+
 def test_traces_and_plots(episodes, tmp_path):
     res, _ = episodes
     tr = res["trace"]

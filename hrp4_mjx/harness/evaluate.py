@@ -624,12 +624,31 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
     cfg = sweep_env_config(agent, plan, **overrides)
     res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, forced_push=grid.forced_push, log=log)
     table, limits = grid.tables(res["success"])
-    return {"kind": "push", "agent": agent.name, "plan": plan, **grid.meta, "unit": "N", "table": table,
-            "limits": limits, "episodes_per_point": episodes_per_point,
-            "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
+    out = {"kind": "push", "agent": agent.name, "plan": plan, **grid.meta, "unit": "N", "table": table,
+           "limits": limits, "episodes_per_point": episodes_per_point,
+           "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
+    if agent.gate_prob is not None:
+        out["gate_p_act_by_force"] = push_gate_stats_by_force(grid, res)
+    return out
+
+
+def push_gate_stats_by_force(grid: SweepGrid, res: dict) -> list[dict]:
+    """A hybrid's p(act) around a push sweep's one push, per force over all directions and
+    phases: the GATE_AFTER_PUSH agent steps after the push against quiet walking (the
+    steps before it, and those more than GATE_QUIET_AFTER after it), as in a scenario's
+    gate_p_act. Unlike a scenario's random pushes, the push's strength is known, so this
+    shows whether the gate opens for pushes the nominal controller loses."""
+    force_of_episode = np.repeat([v for _, v in grid.points], grid.episodes_per_point)
+    keys = ("p_act_after_push_sum", "p_act_after_push_n", "p_act_quiet_sum", "p_act_quiet_n")
+    rows = []
+    for f in grid.values:
+        mask = force_of_episode == f
+        rows.append({"force_n": f, **_gate_stats({k: np.asarray(res[k])[mask] for k in keys})})
+    return rows
 
 
 __all__ = ["Agent", "nominal_agent", "load_agent", "agent_env_config", "sweep_env_config", "run_episodes",
            "run_scenario",
-           "summarize", "sweep_slope", "sweep_push", "wilson_interval", "slope_for_direction", "episode_keys",
+           "summarize", "sweep_slope", "sweep_push", "push_gate_stats_by_force", "wilson_interval",
+           "slope_for_direction", "episode_keys",
            "SweepGrid", "slope_sweep_grid", "push_sweep_grid", "PUSH_PHASES"]
