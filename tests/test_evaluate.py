@@ -232,6 +232,25 @@ def test_push_sweep_gate_stats_split_by_force():
     assert high["ratio"] == pytest.approx((10.0 / 8) / (2.0 / 20))
 
 
+def test_push_sweep_records_the_gate_of_a_hybrid_only():
+    """sweep_push end to end with the stand-in gate: per force, the 5 agent steps after
+    the push in step 6 (7-11: the agent sees a push from the next step on) and the 7 up to
+    and in it (steps 0-6; none of the 14 is more than 20 after it), for each of the 2
+    episodes (2 directions) of a force, both survived; the nominal controller (no gate)
+    gets no gate record."""
+    sw = evaluate.sweep_push(_forward_agent(0.0), [0.0, 50.0], 1, directions=2, push_step=6,
+                             phases=1, max_agent_steps=14)
+    assert all(r["successes"] == 1 for r in sw["table"]), sw["table"]
+    rows = sw["gate_p_act_by_force"]
+    assert [r["force_n"] for r in rows] == [0.0, 50.0]
+    for r in rows:
+        assert r["after_push_steps"] == 2 * evaluate.GATE_AFTER_PUSH and r["quiet_steps"] == 2 * 7
+        assert 0.1 <= r["after_push"] <= 0.9 and 0.1 <= r["quiet"] <= 0.9  # the stand-in's range
+        assert r["ratio"] == pytest.approx(r["after_push"] / r["quiet"])
+    assert "gate_p_act_by_force" not in evaluate.sweep_push(evaluate.nominal_agent(), [0.0], 1, directions=1,
+                                                             push_step=6, max_agent_steps=8)
+
+
 def test_traces_and_plots(episodes, tmp_path):
     res, _ = episodes
     tr = res["trace"]
