@@ -181,3 +181,31 @@ def test_mirror_agent_script_switches_the_mirror_on_when_loaded(tmp_path):
     np.testing.assert_allclose(apply(sym, params_sym, obs),
                                0.5 * (apply(plain, params, obs) + psign * apply(plain, params, mobs)),
                                atol=1e-6)
+
+
+def test_gate_forced_push_forces_the_gate_and_refuses_a_policy_without_one(tmp_path, monkeypatch, capsys):
+    """scripts/gate_forced_push.py hands the push sweep the hybrid with only its gate entry
+    replaced (open: +1, shut: -1; the env opens it where > 0) on the reference
+    observations, under a name that says so; a policy without a gate is refused."""
+    from hrp4_mjx.harness import evaluate
+
+    script = _script_module("gate_forced_push")
+    agent_dir = os.path.join(REPO, "agents", "hybrid_timing_mirror")
+    obs = np.load(os.path.join(agent_dir, evaluate.REFERENCE_ACTIONS))["obs"][:16]
+    seen = {}
+
+    def fake_sweep(agent, forces, episodes, phases):
+        seen[agent.name] = np.asarray(agent.act(obs, None))
+        return {"agent": agent.name, "limits": {}, "table": [], "kind": "push", "unit": "N"}
+    monkeypatch.setattr(evaluate, "sweep_push", fake_sweep)
+    monkeypatch.setattr("hrp4_mjx.harness.plots.plot_sweep_polygon", lambda *a, **k: None)
+    plain = np.asarray(evaluate.load_agent(agent_dir).act(obs, None))
+    assert (plain[:, -1] < 0).any()  # the stored states include shut gates
+    for gate, value in (("open", 1.0), ("shut", -1.0)):
+        assert script.main(["--checkpoint", agent_dir, "--gate", gate, "--out", str(tmp_path / gate)]) == 0
+        forced = seen[f"hybrid_timing_mirror@13598720+gate_{gate}"]
+        np.testing.assert_array_equal(forced[:, -1], value)
+        np.testing.assert_array_equal(forced[:, :-1], plain[:, :-1])
+    assert script.main(["--checkpoint", os.path.join(REPO, "agents", "approach3"), "--gate", "open",
+                        "--out", str(tmp_path / "a3")]) == 2
+    assert "has no gate" in capsys.readouterr().err
