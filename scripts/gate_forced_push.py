@@ -37,7 +37,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from hrp4_mjx.harness import evaluate, plots
+    from hrp4_mjx.harness import evaluate, report
     from hrp4_mjx.rl.env import action_layout
 
     agent = evaluate.load_agent(args.checkpoint)
@@ -56,10 +56,7 @@ def main(argv=None) -> int:
     forced = dataclasses.replace(agent, name=f"{agent.name}+gate_{args.gate}", act=act)
     sweep = evaluate.sweep_push(forced, args.forces, args.episodes, phases=args.phases)
     os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "sweep_push.json"), "w") as f:
-        json.dump([sweep], f, indent=1)
-    plots.plot_sweep_polygon(os.path.join(args.out, "sweep_push.png"), [sweep],
-                             title=f"push, gate {args.gate}")
+    report.save_sweeps(args.out, "push", [sweep], f"maximum push, gate forced {args.gate}")
     print(json.dumps({"agent": sweep["agent"], "limits": sweep["limits"]}))
     return 0
 

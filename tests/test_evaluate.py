@@ -214,8 +214,7 @@ def test_push_sweep_gate_stats_split_by_force():
     and phases, and nothing else: hand sums on a 2-direction x 2-force x 2-episode grid."""
     grid = evaluate.push_sweep_grid([100.0, 300.0], 2, directions=2)
     # episode order: direction-major, then force, then episode (grid.points x episodes):
-    # the 100 N episodes are 0, 1, 4 and 5
-    forces = [100, 100, 300, 300, 100, 100, 300, 300]
+    # the 100 N episodes are 0, 1, 4 and 5, the 300 N ones 2, 3, 6 and 7
     after_sum = np.array([0.1, 0.2, 1.0, 2.0, 0.3, 0.4, 3.0, 4.0])
     after_n = np.array([1, 1, 2, 2, 1, 1, 2, 2], float)
     quiet_sum = np.array([1.0, 1.0, 0.5, 0.5, 1.0, 1.0, 0.5, 0.5])
@@ -225,7 +224,7 @@ def test_push_sweep_gate_stats_split_by_force():
     rows = evaluate.push_gate_stats_by_force(grid, res)
     assert [r["force_n"] for r in rows] == [100.0, 300.0]
     low, high = rows
-    assert len(forces) == grid.episodes
+    assert grid.episodes == 8
     assert low["after_push"] == pytest.approx(1.0 / 4) and low["after_push_steps"] == 4
     assert low["quiet"] == pytest.approx(4.0 / 40) and low["quiet_steps"] == 40
     assert high["after_push"] == pytest.approx(10.0 / 8) and high["quiet"] == pytest.approx(2.0 / 20)

@@ -199,11 +199,12 @@ def test_gate_forced_push_forces_the_gate_and_refuses_a_policy_without_one(tmp_p
         return {"agent": agent.name, "limits": {}, "table": [], "kind": "push", "unit": "N"}
     monkeypatch.setattr(evaluate, "sweep_push", fake_sweep)
     monkeypatch.setattr("hrp4_mjx.harness.plots.plot_sweep_polygon", lambda *a, **k: None)
-    plain = np.asarray(evaluate.load_agent(agent_dir).act(obs, None))
+    loaded = evaluate.load_agent(agent_dir)
+    plain = np.asarray(loaded.act(obs, None))
     assert (plain[:, -1] < 0).any()  # the stored states include shut gates
     for gate, value in (("open", 1.0), ("shut", -1.0)):
         assert script.main(["--checkpoint", agent_dir, "--gate", gate, "--out", str(tmp_path / gate)]) == 0
-        forced = seen[f"hybrid_timing_mirror@13598720+gate_{gate}"]
+        forced = seen[f"{loaded.name}+gate_{gate}"]
         np.testing.assert_array_equal(forced[:, -1], value)
         np.testing.assert_array_equal(forced[:, :-1], plain[:, :-1])
     assert script.main(["--checkpoint", os.path.join(REPO, "agents", "approach3"), "--gate", "open",

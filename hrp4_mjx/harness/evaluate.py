@@ -635,9 +635,9 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
 def push_gate_stats_by_force(grid: SweepGrid, res: dict) -> list[dict]:
     """A hybrid's p(act) around a push sweep's one push, per force over all directions and
     phases: the GATE_AFTER_PUSH agent steps after the push against quiet walking (the
-    steps before it, and those more than GATE_QUIET_AFTER after it), as in a scenario's
-    gate_p_act. Unlike a scenario's random pushes, the push's strength is known, so this
-    shows whether the gate opens for pushes the nominal controller loses."""
+    steps up to and in the push's own, and those more than GATE_QUIET_AFTER after it), as
+    in a scenario's gate_p_act. Unlike a scenario's random pushes, the push's strength is
+    known, so this shows whether the gate opens for pushes the nominal controller loses."""
     force_of_episode = np.repeat([v for _, v in grid.points], grid.episodes_per_point)
     keys = ("p_act_after_push_sum", "p_act_after_push_n", "p_act_quiet_sum", "p_act_quiet_n")
     rows = []
