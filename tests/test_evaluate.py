@@ -207,6 +207,50 @@ def test_gate_p_act_after_pushes_and_on_quiet_walking(episodes):
     assert g["after_push"] == pytest.approx(np.mean(after), rel=1e-5)
     assert g["quiet"] == pytest.approx(np.mean(quiet), rel=1e-5)
     assert g["ratio"] == pytest.approx(np.mean(after) / np.mean(quiet), rel=1e-5)
+    lo, hi = g["ratio_ci95"]  # 3 episodes: a wide interval, but one from these episodes
+    assert 0 < lo <= hi and g["ratio_ci_resamples"] == evaluate.GATE_RATIO_RESAMPLES
+
+
+def _gate_episodes(rng, episodes, ratio, spread=0.6, quiet_steps=200, p_quiet=0.01):
+    """Per-episode p(act) sums of a simulated hybrid whose p(act) after a push is `ratio`
+    times its quiet one in every episode, with an episode effect exp(N(0, spread)) shared
+    by both (one episode's state makes all its steps alike) and Poisson(2) pushes of 5
+    steps each; step noise is uniform about the episode's mean."""
+    scale = np.exp(rng.normal(0.0, spread, episodes))
+    after_n = 5.0 * rng.poisson(2.0, episodes)
+    quiet_n = np.full(episodes, float(quiet_steps))
+    # a sum of n steps, each mean m (1 +- 0.5 uniform): mean n m, variance n m^2 / 12
+    def steps_sum(n, m):
+        return n * m + np.sqrt(n / 12.0) * m * rng.standard_normal(episodes)
+    return (steps_sum(after_n, ratio * p_quiet * scale), after_n,
+            steps_sum(quiet_n, p_quiet * scale), quiet_n)
+
+
+def test_gate_ratio_interval_covers_the_true_ratio():
+    """The episode bootstrap's 95% interval holds the simulated hybrid's true ratio (2) in
+    about 95% of 150 independent 256-episode evaluations: the binomial's 99.9% band for
+    150 trials at 0.95 is 134-148 covered."""
+    rng = np.random.default_rng(7)
+    covered = 0
+    for trial in range(150):
+        lo, hi = evaluate.gate_ratio_interval(*_gate_episodes(rng, 256, 2.0), resamples=400, seed=trial)
+        covered += lo <= 2.0 <= hi
+    assert 134 <= covered <= 148, covered
+
+
+def test_gate_ratio_interval_exact_cases():
+    """Identical episodes: every resample is the whole, so the interval is the point;
+    seeded, so the same episodes give the same interval; too few episodes or an empty
+    context give None; arrays of different lengths are refused."""
+    ones = np.ones(6)
+    lo, hi = evaluate.gate_ratio_interval(0.3 * ones, 5 * ones, 0.1 * ones, 10 * ones)
+    assert lo == pytest.approx((0.3 / 5) / (0.1 / 10)) and hi == pytest.approx(lo)
+    sims = _gate_episodes(np.random.default_rng(1), 64, 2.0)
+    assert evaluate.gate_ratio_interval(*sims, seed=3) == evaluate.gate_ratio_interval(*sims, seed=3)
+    assert evaluate.gate_ratio_interval([0.2], [5], [0.1], [10]) is None
+    assert evaluate.gate_ratio_interval(np.zeros(4), np.zeros(4), ones[:4], ones[:4]) is None
+    with pytest.raises(ValueError, match="differ in length"):
+        evaluate.gate_ratio_interval(ones, ones, ones, ones[:5])
 
 
 def test_push_sweep_gate_stats_split_by_force():

@@ -49,6 +49,8 @@ DETECTION_HORIZON_TICKS = 100  # 1 s: a push not flagged by then counts as misse
 # (2 s) after the last push, or before the first
 GATE_AFTER_PUSH = 5
 GATE_QUIET_AFTER = 20
+# episode resamples of the p(act) ratio's bootstrap interval (gate_ratio_interval)
+GATE_RATIO_RESAMPLES = 2000
 SLOPE_DIRECTIONS = ("+X", "-X", "+Y", "-Y")
 # the reward's terms, summed per episode beside the return (the floored total PPO is given)
 REWARD_TERMS = tuple(k for k in REWARD_NAMES if k != "total")
@@ -453,14 +455,45 @@ def failed_episodes(res: dict) -> list[dict]:
 
 def _gate_stats(res: dict) -> dict:
     """Mean p(act) after pushes and on quiet walking (all episodes; 0 for a policy
-    without a gate), and their ratio."""
+    without a gate), their ratio, and the ratio's 95% interval over episodes."""
     n_after, n_quiet = float(np.sum(res["p_act_after_push_n"])), float(np.sum(res["p_act_quiet_n"]))
     after = float(np.sum(res["p_act_after_push_sum"])) / n_after if n_after else None
     quiet = float(np.sum(res["p_act_quiet_sum"])) / n_quiet if n_quiet else None
+    ratio = after / quiet if after is not None and quiet else None
+    ci = (gate_ratio_interval(res["p_act_after_push_sum"], res["p_act_after_push_n"],
+                              res["p_act_quiet_sum"], res["p_act_quiet_n"])
+          if ratio is not None else None)
     return {"after_push": after, "quiet": quiet,
             "after_push_steps": int(n_after), "quiet_steps": int(n_quiet),
             "after_push_steps_window": GATE_AFTER_PUSH, "quiet_after_steps": GATE_QUIET_AFTER,
-            "ratio": after / quiet if after is not None and quiet else None}
+            "ratio": ratio, "ratio_ci95": ci, "ratio_ci_resamples": GATE_RATIO_RESAMPLES}
+
+
+def gate_ratio_interval(after_sum, after_n, quiet_sum, quiet_n,
+                        resamples: int | None = None, seed: int = 0) -> list[float] | None:
+    """95% percentile-bootstrap interval of the p(act) ratio (after a push / quiet) over
+    EPISODES: the per-episode sums are resampled whole, since one episode's steps share its
+    pushes, plan and state, and are not independent draws. A resample is a batch of as many
+    episodes drawn with replacement; its ratio is (sum after_sum / sum after_n) /
+    (sum quiet_sum / sum quiet_n), as the point estimate. Resamples with no after-push or no
+    quiet step, or a zero quiet mean, are left out; None when fewer than 2 episodes or no
+    resample has a ratio. Seeded: the same episodes give the same interval."""
+    arrays = [np.asarray(a, np.float64).ravel() for a in (after_sum, after_n, quiet_sum, quiet_n)]
+    n = arrays[0].size
+    if any(a.size != n for a in arrays):
+        raise ValueError("gate_ratio_interval: per-episode arrays differ in length: "
+                         f"{[a.size for a in arrays]}")
+    if n < 2:
+        return None
+    b = GATE_RATIO_RESAMPLES if resamples is None else resamples
+    idx = np.random.default_rng(seed).integers(0, n, size=(b, n))
+    a_s, a_n, q_s, q_n = (a[idx].sum(axis=1) for a in arrays)
+    ok = (a_n > 0) & (q_n > 0) & (q_s > 0)
+    if not ok.any():
+        return None
+    ratios = (a_s[ok] / a_n[ok]) / (q_s[ok] / q_n[ok])
+    lo, hi = np.percentile(ratios, [2.5, 97.5])
+    return [float(lo), float(hi)]
 
 
 def run_scenario(agent: Agent, scenario: str, episodes: int, seed: int = 0, record: int = 1,
@@ -650,5 +683,6 @@ def push_gate_stats_by_force(grid: SweepGrid, res: dict) -> list[dict]:
 __all__ = ["Agent", "nominal_agent", "load_agent", "agent_env_config", "sweep_env_config", "run_episodes",
            "run_scenario",
            "summarize", "sweep_slope", "sweep_push", "push_gate_stats_by_force", "wilson_interval",
+           "gate_ratio_interval",
            "slope_for_direction", "episode_keys",
            "SweepGrid", "slope_sweep_grid", "push_sweep_grid", "PUSH_PHASES"]
