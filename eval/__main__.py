@@ -214,6 +214,15 @@ def _residual_overrides(args) -> dict:
     return {"residual_threshold": args.residual_threshold}
 
 
+def add_residual_flags(p) -> None:
+    """--residual-gate and --residual-threshold (scenario, render, the sweeps)."""
+    p.add_argument("--residual-gate", action="store_true",
+                   help="the agent acts only while the residual observer flags a disturbance")
+    p.add_argument("--residual-threshold", type=_positive_float, default=None,
+                   help="the observer's flag threshold on |r|, m^2/s, with --residual-gate "
+                        "(default: the env's, 0.02)")
+
+
 def cmd_scenario(args) -> int:
     from hrp4_mjx.harness import report
 
@@ -236,7 +245,9 @@ def cmd_sweep(args) -> int:
     from hrp4_mjx.harness import evaluate, report
 
     _check_plan_name(args.plan)
-    if args.command == "sweep-slope":  # the grids check their values: before --out is created
+    # the residual gate's flags, and the grids' values, are checked before --out is created
+    gate = {"residual_gate": args.residual_gate, **_residual_overrides(args)}
+    if args.command == "sweep-slope":
         evaluate.slope_sweep_grid(args.angles, args.episodes)
     else:
         evaluate.push_sweep_grid(args.forces, args.episodes, directions=args.directions,
@@ -249,11 +260,11 @@ def cmd_sweep(args) -> int:
     for agent in agents:
         if args.command == "sweep-slope":
             sw = evaluate.sweep_slope(agent, args.angles, args.episodes, plan=args.plan, seed=args.seed,
-                                      log=_log)
+                                      log=_log, **gate)
         else:
             sw = evaluate.sweep_push(agent, args.forces, args.episodes, directions=args.directions,
                                      plan=args.plan, push_step=args.push_step, body=args.push_body,
-                                     seed=args.seed, log=_log, phases=args.phases)
+                                     seed=args.seed, log=_log, phases=args.phases, **gate)
         sweeps.append(sw)
     kind = "slope" if args.command == "sweep-slope" else "push"
     report.save_sweeps(args.out, kind, sweeps,
@@ -483,11 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, help=scenario_help)
     p.add_argument("--episodes", type=int, default=256, help="episodes, in one batch")
     p.add_argument("--seed", type=int, default=0, help="the episodes' seed")
-    p.add_argument("--residual-gate", action="store_true",
-                   help="the agent acts only while the residual observer flags a disturbance")
-    p.add_argument("--residual-threshold", type=_positive_float, default=None,
-                   help="the observer's flag threshold on |r|, m^2/s, with --residual-gate "
-                        "(default: the env's, 0.02)")
+    add_residual_flags(p)
     p.add_argument("--out", required=True, help="folder: metrics.json, footsteps.png, time_series.png")
 
     for name, helptext in (("sweep-slope", "maximum slope per direction (Figs. 22-23)"),
@@ -499,6 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--plan", default="straight", help="plan name (hrp4_mjx.control.plan.NAMED_PLANS)")
         p.add_argument("--seed", type=int, default=0, help="the episodes' seed")
         p.add_argument("--out", required=True, help="folder: sweep_<kind>.json, sweep_<kind>.png")
+        add_residual_flags(p)
         if name == "sweep-slope":
             p.add_argument("--angles", type=_float_grid, default="0:8:0.5",
                            help="degrees >= 0, a,b,c or start:stop:step (inclusive), per direction")
@@ -576,11 +584,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which episode of the seed: the one of this index in `scenario`'s "
                         "metrics.json (failed_episodes) for the same seed, checkpoint and "
                         "residual flags (a deterministic agent)")
-    p.add_argument("--residual-gate", action="store_true",
-                   help="the agent acts only while the residual observer flags a disturbance")
-    p.add_argument("--residual-threshold", type=_positive_float, default=None,
-                   help="the observer's flag threshold on |r|, m^2/s, with --residual-gate "
-                        "(default: the env's, 0.02)")
+    add_residual_flags(p)
     p.add_argument("--stride", type=_int_at_least(1), default=4, help="render every k-th tick (4 -> 25 fps)")
     p.add_argument("--width", type=int, default=640, help="pixels, even")
     p.add_argument("--height", type=int, default=480, help="pixels, even")

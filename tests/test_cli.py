@@ -78,6 +78,9 @@ def test_eval_commands_reject_bad_input_before_compiling(tmp_path):
     assert out.returncode == 2 and "3:1:1" in out.stderr
     out = _run("sweep-push", "--forces=-5,10", "--out", str(tmp_path))
     assert out.returncode == 2 and "-5,10" in out.stderr
+    for sweep in ("sweep-push", "sweep-slope"):
+        out = _run(sweep, "--residual-threshold", "0.005", "--out", str(tmp_path))
+        assert out.returncode == 2 and "--residual-threshold 0.005" in out.stderr  # without the gate
     out = _run("report", "--scenarios", "sim1,sim7", "--out", str(tmp_path))
     assert out.returncode == 2 and "sim7" in out.stderr
     out = _run("render", "--scenario", "sim1", "--width", "321", "--out", str(tmp_path / "v.mp4"))

@@ -290,8 +290,11 @@ def test_push_sweep_records_the_gate_of_a_hybrid_only():
         assert r["after_push_steps"] == 2 * evaluate.GATE_AFTER_PUSH and r["quiet_steps"] == 2 * 7
         assert 0.1 <= r["after_push"] <= 0.9 and 0.1 <= r["quiet"] <= 0.9  # the stand-in's range
         assert r["ratio"] == pytest.approx(r["after_push"] / r["quiet"])
-    assert "gate_p_act_by_force" not in evaluate.sweep_push(evaluate.nominal_agent(), [0.0], 1, directions=1,
-                                                             push_step=6, max_agent_steps=8)
+    assert sw["residual_gate"] is False
+    gated = evaluate.sweep_push(evaluate.nominal_agent(), [0.0], 1, directions=1, push_step=6,
+                                max_agent_steps=8, residual_gate=True, residual_threshold=0.005)
+    assert "gate_p_act_by_force" not in gated
+    assert gated["residual_gate"] is True and gated["residual_threshold"] == 0.005
 
 
 def test_traces_and_plots(episodes, tmp_path):

@@ -641,8 +641,15 @@ def sweep_slope(agent: Agent, angles_deg, episodes_per_point: int, plan: str = "
     res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, slopes=grid.slopes, log=log)
     table, limits = grid.tables(res["success"])
     return {"kind": "slope", "agent": agent.name, "plan": plan, "unit": "deg", "table": table,
-            "limits": limits, "episodes_per_point": episodes_per_point, "wall_s": res["wall_s"],
-            "device": str(jax.devices()[0].device_kind)}
+            "limits": limits, "episodes_per_point": episodes_per_point, **_residual_record(cfg),
+            "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
+
+
+def _residual_record(cfg: EnvConfig) -> dict:
+    """Whether a sweep's agent acted only on the residual observer's flags, and at what
+    threshold (m^2/s), as a scenario's metrics record it."""
+    return {"residual_gate": cfg.residual.residual_gate,
+            "residual_threshold": cfg.residual.residual_threshold}
 
 
 def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int = 8,
@@ -658,7 +665,7 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
     res = run_episodes(cfg, agent, grid.episodes, seed=seed, record=0, forced_push=grid.forced_push, log=log)
     table, limits = grid.tables(res["success"])
     out = {"kind": "push", "agent": agent.name, "plan": plan, **grid.meta, "unit": "N", "table": table,
-           "limits": limits, "episodes_per_point": episodes_per_point,
+           "limits": limits, "episodes_per_point": episodes_per_point, **_residual_record(cfg),
            "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
     if agent.gate_prob is not None:
         out["gate_p_act_by_force"] = push_gate_stats_by_force(grid, res)
