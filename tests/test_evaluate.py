@@ -273,6 +273,14 @@ def test_push_sweep_gate_stats_split_by_force():
     assert low["quiet"] == pytest.approx(4.0 / 40) and low["quiet_steps"] == 40
     assert high["after_push"] == pytest.approx(10.0 / 8) and high["quiet"] == pytest.approx(2.0 / 20)
     assert high["ratio"] == pytest.approx((10.0 / 8) / (2.0 / 20))
+    res.update(interventions=np.array([0, 2, 4, 6, 0, 0, 8, 2], float),
+               detect={"detected": np.array([0, 1, 1, 1, 0, 0, 1, 1]),
+                       "missed": np.array([1, 0, 0, 0, 1, 1, 0, 0])})
+    low, high = evaluate.push_acting_by_force(grid, res)
+    assert low == {"force_n": 100.0, "acting_steps_per_episode": 0.5,
+                   "pushes_flagged": 1, "pushes_missed": 3}
+    assert high == {"force_n": 300.0, "acting_steps_per_episode": 5.0,
+                    "pushes_flagged": 4, "pushes_missed": 0}
 
 
 def test_push_sweep_records_the_gate_of_a_hybrid_only():
@@ -291,6 +299,10 @@ def test_push_sweep_records_the_gate_of_a_hybrid_only():
         assert 0.1 <= r["after_push"] <= 0.9 and 0.1 <= r["quiet"] <= 0.9  # the stand-in's range
         assert r["ratio"] == pytest.approx(r["after_push"] / r["quiet"])
     assert sw["residual_gate"] is False
+    # the zero action never displaces a footstep; the push at tick 60 of 140 is neither
+    # flagged nor missed by the end (the observer's horizon is 100 ticks)
+    assert sw["acting_by_force"] == [{"force_n": f, "acting_steps_per_episode": 0.0, "pushes_flagged": 0,
+                                      "pushes_missed": 0} for f in (0.0, 50.0)]
     gated = evaluate.sweep_push(evaluate.nominal_agent(), [0.0], 1, directions=1, push_step=6,
                                 max_agent_steps=8, residual_gate=True, residual_threshold=0.005)
     assert "gate_p_act_by_force" not in gated

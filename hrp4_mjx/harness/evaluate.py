@@ -667,9 +667,32 @@ def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int 
     out = {"kind": "push", "agent": agent.name, "plan": plan, **grid.meta, "unit": "N", "table": table,
            "limits": limits, "episodes_per_point": episodes_per_point, **_residual_record(cfg),
            "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
+    out["acting_by_force"] = push_acting_by_force(grid, res)
     if agent.gate_prob is not None:
         out["gate_p_act_by_force"] = push_gate_stats_by_force(grid, res)
     return out
+
+
+def _force_of_episode(grid: SweepGrid) -> np.ndarray:
+    """Each episode's push force in a push sweep's batch (grid.points x episodes)."""
+    return np.repeat([v for _, v in grid.points], grid.episodes_per_point)
+
+
+def push_acting_by_force(grid: SweepGrid, res: dict) -> list[dict]:
+    """Per force, over all directions and phases: the agent steps per episode whose
+    displacement was applied (gate open, non-zero action: a residual-gated agent acts only
+    on flagged steps), and the pushes the residual observer flagged or missed within
+    DETECTION_HORIZON_TICKS, so a sweep shows whether a gated agent acted at all."""
+    force_of_episode = _force_of_episode(grid)
+    interventions = np.asarray(res["interventions"])
+    det = res["detect"]
+    rows = []
+    for f in grid.values:
+        mask = force_of_episode == f
+        rows.append({"force_n": f, "acting_steps_per_episode": float(np.mean(interventions[mask])),
+                     "pushes_flagged": int(np.asarray(det["detected"])[mask].sum()),
+                     "pushes_missed": int(np.asarray(det["missed"])[mask].sum())})
+    return rows
 
 
 def push_gate_stats_by_force(grid: SweepGrid, res: dict) -> list[dict]:
@@ -678,7 +701,7 @@ def push_gate_stats_by_force(grid: SweepGrid, res: dict) -> list[dict]:
     steps up to and in the push's own, and those more than GATE_QUIET_AFTER after it), as
     in a scenario's gate_p_act. Unlike a scenario's random pushes, the push's strength is
     known, so this shows whether the gate opens for pushes the nominal controller loses."""
-    force_of_episode = np.repeat([v for _, v in grid.points], grid.episodes_per_point)
+    force_of_episode = _force_of_episode(grid)
     keys = ("p_act_after_push_sum", "p_act_after_push_n", "p_act_quiet_sum", "p_act_quiet_n")
     rows = []
     for f in grid.values:
@@ -689,7 +712,8 @@ def push_gate_stats_by_force(grid: SweepGrid, res: dict) -> list[dict]:
 
 __all__ = ["Agent", "nominal_agent", "load_agent", "agent_env_config", "sweep_env_config", "run_episodes",
            "run_scenario",
-           "summarize", "sweep_slope", "sweep_push", "push_gate_stats_by_force", "wilson_interval",
+           "summarize", "sweep_slope", "sweep_push", "push_gate_stats_by_force", "push_acting_by_force",
+           "wilson_interval",
            "gate_ratio_interval",
            "slope_for_direction", "episode_keys",
            "SweepGrid", "slope_sweep_grid", "push_sweep_grid", "PUSH_PHASES"]
