@@ -163,6 +163,13 @@ def sweep_env_config(agent: Agent, plan: str, **overrides) -> EnvConfig:
                                       **overrides})
 
 
+def _residual_record(cfg: EnvConfig) -> dict:
+    """Whether the agent acted only on the residual observer's flags, and at what
+    threshold (m^2/s): recorded by scenarios and sweeps alike."""
+    return {"residual_gate": cfg.residual.residual_gate,
+            "residual_threshold": cfg.residual.residual_threshold}
+
+
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     """95% Wilson score interval of a binomial proportion (sound at 0% and 100%)."""
     if n == 0:
@@ -470,7 +477,7 @@ def _gate_stats(res: dict) -> dict:
 
 
 def gate_ratio_interval(after_sum, after_n, quiet_sum, quiet_n,
-                        resamples: int | None = None, seed: int = 0) -> list[float] | None:
+                        resamples: int = GATE_RATIO_RESAMPLES, seed: int = 0) -> list[float] | None:
     """95% percentile-bootstrap interval of the p(act) ratio (after a push / quiet) over
     EPISODES: the per-episode sums are resampled whole, since one episode's steps share its
     pushes, plan and state, and are not independent draws. A resample is a batch of as many
@@ -485,8 +492,7 @@ def gate_ratio_interval(after_sum, after_n, quiet_sum, quiet_n,
                          f"{[a.size for a in arrays]}")
     if n < 2:
         return None
-    b = GATE_RATIO_RESAMPLES if resamples is None else resamples
-    idx = np.random.default_rng(seed).integers(0, n, size=(b, n))
+    idx = np.random.default_rng(seed).integers(0, n, size=(resamples, n))
     a_s, a_n, q_s, q_n = (a[idx].sum(axis=1) for a in arrays)
     ok = (a_n > 0) & (q_n > 0) & (q_s > 0)
     if not ok.any():
@@ -508,8 +514,7 @@ def run_scenario(agent: Agent, scenario: str, episodes: int, seed: int = 0, reco
     keys = None if first_episode == 0 else episode_keys(seed, first_episode + episodes)[first_episode:]
     res = run_episodes(cfg, agent, episodes, seed=seed, record=record, chunk=chunk, log=log, reset_keys=keys)
     metrics = summarize(res)
-    metrics.update({"scenario": scenario, "agent": agent.name, "residual_gate": residual_gate,
-                    "residual_threshold": cfg.residual.residual_threshold, "seed": seed})
+    metrics.update({"scenario": scenario, "agent": agent.name, **_residual_record(cfg), "seed": seed})
     if first_episode:
         metrics["first_episode"] = first_episode
         for f in metrics["failed_episodes"]:
@@ -645,13 +650,6 @@ def sweep_slope(agent: Agent, angles_deg, episodes_per_point: int, plan: str = "
             "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
 
 
-def _residual_record(cfg: EnvConfig) -> dict:
-    """Whether a sweep's agent acted only on the residual observer's flags, and at what
-    threshold (m^2/s), as a scenario's metrics record it."""
-    return {"residual_gate": cfg.residual.residual_gate,
-            "residual_threshold": cfg.residual.residual_threshold}
-
-
 def sweep_push(agent: Agent, forces_n, episodes_per_point: int, directions: int = 8,
                plan: str = "straight", push_step: int = 40, body: str = "torso", seed: int = 0,
                log=None, phases: int = PUSH_PHASES, **overrides) -> dict:
@@ -685,13 +683,12 @@ def push_acting_by_force(grid: SweepGrid, res: dict) -> list[dict]:
     DETECTION_HORIZON_TICKS, so a sweep shows whether a gated agent acted at all."""
     force_of_episode = _force_of_episode(grid)
     interventions = np.asarray(res["interventions"])
-    det = res["detect"]
+    flagged, missed = (np.asarray(res["detect"][k]) for k in ("detected", "missed"))
     rows = []
     for f in grid.values:
         mask = force_of_episode == f
         rows.append({"force_n": f, "acting_steps_per_episode": float(np.mean(interventions[mask])),
-                     "pushes_flagged": int(np.asarray(det["detected"])[mask].sum()),
-                     "pushes_missed": int(np.asarray(det["missed"])[mask].sum())})
+                     "pushes_flagged": int(flagged[mask].sum()), "pushes_missed": int(missed[mask].sum())})
     return rows
 
 
