@@ -322,7 +322,8 @@ def cmd_oracle(args) -> int:
                                             push_step=args.push_step, body=args.push_body,
                                             phases=args.phases)
         summary, sweeps, res = oracle.oracle_sweep(grid, plan=args.plan, seed=args.seed, search=search,
-                                                   approach=args.approach, log=_log, **overrides)
+                                                   approach=args.approach, log=_log,
+                                                   after_push=getattr(args, "after_push", False), **overrides)
     os.makedirs(args.out, exist_ok=True)
     report.write_json(os.path.join(args.out, "oracle.json"), summary)
     # the best sequence found per episode (normalised env actions), to replay or render
@@ -548,6 +549,10 @@ def build_parser() -> argparse.ArgumentParser:
                 p.add_argument("--phases", type=_int_at_least(1), default=5,
                                help="episode e of a point is pushed at agent step push-step + e %% phases")
                 add_push_body(p)
+                p.add_argument("--after-push", action="store_true",
+                               help="causal search: walk the nominal plan until the agent step after "
+                                    "the push (the first a policy sees it on); default: the search "
+                                    "may move footsteps before the push too")
         p.add_argument("--approach", default="approach3", choices=tuple(APPROACHES),
                        help="action layout searched (hrp4_mjx.rl.env_config.APPROACHES)")
         p.add_argument("--action", action="append", default=[], metavar="KEY=VALUE",

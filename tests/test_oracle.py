@@ -106,6 +106,56 @@ def test_proposals_respect_the_window_and_the_bound():
     assert np.std(np.diff(noise, axis=1)) < 0.5 * np.std(noise)
 
 
+def test_causal_proposals_are_zero_before_act_from():
+    rng = np.random.default_rng(1)
+    best = np.zeros((4, 30, 4), np.float32)
+    act_from = np.array([0, 5, 12, 29])
+    for strategy in ("smooth", "window", "iid"):
+        search = SearchConfig(strategy=strategy, window=10, knot_every=3)
+        for explore in (True, False):
+            cand = oracle.propose(rng, best, np.full(4, 20), search, explore=explore, act_from=act_from)
+            moved = np.any(cand != 0, axis=2)  # (N, T)
+            for n, start in enumerate(act_from):
+                assert not moved[n, :start].any(), (strategy, explore, n)
+            if strategy != "window":  # the window keeps [10, 25) only; the others move everything
+                assert moved[0].all() and moved[2, 12:].all()
+
+
+def test_causal_search_keeps_every_candidate_nominal_until_act_from(monkeypatch):
+    episodes, horizon = 3, 12
+    keys = np.asarray(evaluate.episode_keys(0, episodes))
+    seen = []
+
+    def fake_run_episodes(env_cfg, agent, n, seed=0, record=1, slopes=None, forced_push=None, chunk=20,
+                          log=None, actions=None, reset_keys=None):
+        owner = np.array([int(np.flatnonzero((keys == k).all(axis=1))[0]) for k in np.asarray(reset_keys)])
+        seen.append((owner, actions))
+        steps = np.full(n, 5.0)
+        out = {"success": np.zeros(n), "steps": steps, "timeout": np.zeros(n)}
+        out.update({f"reason/{r}": np.full(n, float(r == "fall")) for r in oracle.REASONS})
+        return out
+
+    monkeypatch.setattr(evaluate, "run_episodes", fake_run_episodes)
+    monkeypatch.setattr(oracle, "horizon_steps", lambda env: horizon)
+    cfg = evaluate.sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=horizon)
+    act_from = np.array([3, 7, 11])
+    res = oracle.run_oracle(cfg, episodes, search=SearchConfig(candidates=4, rounds=2, batch=6),
+                            act_from=act_from)
+    moved_after = np.zeros(episodes, bool)
+    for owner, actions in seen:
+        for row, e in zip(actions, owner, strict=True):
+            assert not np.any(row[:act_from[e]])
+            moved_after[e] |= np.any(row[act_from[e]:])
+    assert moved_after.all()  # the search still moves every episode's actions from act_from on
+    for e in range(episodes):
+        assert not np.any(res["actions"][e, :act_from[e]])
+    with pytest.raises(ValueError, match="act_from must be"):
+        oracle.run_oracle(cfg, episodes, act_from=np.array([1, 2]))
+    grid = evaluate.slope_sweep_grid([0.0, 1.0], 1)
+    with pytest.raises(ValueError, match="after_push needs a push sweep"):
+        oracle.oracle_sweep(grid, after_push=True)
+
+
 def test_search_bookkeeping_with_a_fake_simulator(monkeypatch):
     """Batch chunks of a fixed size, candidate 0 = zero, the episodes' own keys, solved
     episodes dropped, the best kept: checked against a stand-in for run_episodes."""

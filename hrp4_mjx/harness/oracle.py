@@ -28,6 +28,12 @@ then, per strategy,
   * "window": perturb the best-so-far only on the agent steps [f - window, f + window / 2)
     around its failure step f, keeping the actions before (receding as f moves on);
   * "iid": random shooting, a fresh uniform action every agent step (the baseline).
+On a push sweep the search may be made causal (`oracle_sweep(after_push=True)`,
+`oracle-sweep-push --after-push`): every candidate walks the nominal plan until the agent
+step after the push, the first on which a policy observes it. Without it the best
+sequences also move footsteps and step timings before the push, which only knowing the
+push allows; with it the bound is that of a policy that tracks the plan until pushed
+(a hybrid whose gate opens on the push).
 Perturbations ("smooth", "window") are piecewise linear in time between knots every
 `knot_every` agent steps (a footstep lasts 7 agent steps at the report's 40 / 30 tick
 timing), knot values N(0, sigma^2) with sigma drawn per candidate from SIGMAS (coarse and
@@ -138,20 +144,25 @@ def smooth_noise(rng: np.random.Generator, n: int, horizon: int, dims: int, knot
 
 
 def propose(rng: np.random.Generator, best: np.ndarray, fail_step: np.ndarray, search: SearchConfig,
-            explore: bool) -> np.ndarray:
+            explore: bool, act_from: np.ndarray | None = None) -> np.ndarray:
     """Candidates (N, T, D) around best (N, T, D) (one row per candidate, already repeated),
     fail_step (N,): the best's agent steps survived. explore: round 0 (no failure step
-    known yet: the whole horizon is perturbed)."""
+    known yet: the whole horizon is perturbed). act_from (N,) or None: the first agent step
+    each candidate may act on; before it every candidate is the zero action (nominal)."""
     n, horizon, dims = best.shape
+    t = np.arange(horizon)[None, :]
     if search.strategy == "iid":
-        return rng.uniform(-1.0, 1.0, best.shape).astype(np.float32)
-    sigma = rng.choice(np.asarray(SIGMAS, np.float32), n)[:, None, None]
-    noise = smooth_noise(rng, n, horizon, dims, search.knot_every) * sigma
-    if search.strategy == "window" and not explore:
-        t = np.arange(horizon)[None, :]
-        f = fail_step[:, None]
-        noise = noise * ((t >= f - search.window) & (t < f + search.window // 2))[..., None]
-    return np.clip(best + noise, -1.0, 1.0).astype(np.float32)
+        cand = rng.uniform(-1.0, 1.0, best.shape).astype(np.float32)
+    else:
+        sigma = rng.choice(np.asarray(SIGMAS, np.float32), n)[:, None, None]
+        noise = smooth_noise(rng, n, horizon, dims, search.knot_every) * sigma
+        if search.strategy == "window" and not explore:
+            f = fail_step[:, None]
+            noise = noise * ((t >= f - search.window) & (t < f + search.window // 2))[..., None]
+        cand = np.clip(best + noise, -1.0, 1.0).astype(np.float32)
+    if act_from is not None:
+        cand = cand * (t >= np.asarray(act_from)[:, None])[..., None]
+    return cand
 
 
 def _outcomes(res: dict) -> tuple[np.ndarray, np.ndarray, list]:
@@ -168,14 +179,20 @@ def _outcomes(res: dict) -> tuple[np.ndarray, np.ndarray, list]:
 
 def run_oracle(env_cfg: EnvConfig, episodes: int, seed: int = 0, search: SearchConfig | None = None,
                slopes: np.ndarray | None = None, forced_push: evaluate.ForcedPush | None = None,
-               log=None) -> dict:
+               log=None, act_from: np.ndarray | None = None) -> dict:
     """Search every episode of `run_episodes(env_cfg, ., episodes, seed, slopes=,
-    forced_push=)` (see the module docstring). Returns per-episode arrays: nominal_*
-    (candidate 0, the zero action), success / steps / reason / round of the best
-    candidate, its actions (E, T, A), candidates simulated; plus per-round totals."""
+    forced_push=)` (see the module docstring). act_from (E,) or None: episode e's
+    candidates are the zero action before agent step act_from[e] (a causal search: e.g.
+    the step after the push, the first a policy could answer it on). Returns per-episode
+    arrays: nominal_* (candidate 0, the zero action), success / steps / reason / round of
+    the best candidate, its actions (E, T, A), candidates simulated; plus per-round totals."""
     search = search or SearchConfig()
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if act_from is not None:
+        act_from = np.asarray(act_from)
+        if act_from.shape != (episodes,) or np.any(act_from < 0):
+            raise ValueError(f"act_from must be ({episodes},) agent steps >= 0, got {act_from!r}")
     if slopes is not None and np.shape(slopes) != (episodes, 2):
         raise ValueError(f"slopes must have shape ({episodes}, 2), got {np.shape(slopes)}")
     if forced_push is not None and np.shape(forced_push.step) != (episodes,):
@@ -209,7 +226,8 @@ def run_oracle(env_cfg: EnvConfig, episodes: int, seed: int = 0, search: SearchC
         counts[: calls * batch % len(todo)] += 1  # spare slots: extra candidates, never padding
         owner = np.repeat(todo, counts)  # (calls * batch,) episode of each env
         first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # each episode's first slot
-        cand = propose(rng, best[owner], best_steps[owner], search, explore=rnd == 0)
+        cand = propose(rng, best[owner], best_steps[owner], search, explore=rnd == 0,
+                       act_from=None if act_from is None else act_from[owner])
         if rnd == 0:
             cand[first] = 0.0  # candidate 0: the zero action, the nominal controller
         success = np.zeros(len(owner), bool)
@@ -291,15 +309,24 @@ def oracle_scenario(scenario: str, episodes: int, seed: int = 0, search: SearchC
 
 def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0,
                  search: SearchConfig | None = None, approach: str = "approach3", log=None,
-                 **overrides) -> tuple[dict, list, dict]:
+                 after_push: bool = False, **overrides) -> tuple[dict, list, dict]:
     """(oracle.json, [nominal sweep, oracle sweep], raw results) on a slope / push sweep's
     episodes (`evaluate.slope_sweep_grid` / `push_sweep_grid`, the ones `sweep_slope` /
     `sweep_push` run). The two sweeps have `sweep_<kind>`'s shape (table, limits all /
-    any per direction): the nominal's from candidate 0, the oracle's from its best."""
+    any per direction): the nominal's from candidate 0, the oracle's from its best.
+    after_push (push sweeps): search only sequences that walk the nominal plan until the
+    agent step after the push, the first on which a policy observes it; without it the
+    search may also move footsteps before the push, which only knowing it allows."""
     search = search or SearchConfig()
+    act_from = None
+    if after_push:
+        if grid.forced_push is None:
+            raise ValueError(f"after_push needs a push sweep's grid, got a {grid.kind} sweep")
+        # a push acts in the ticks of its agent step; the next step is the first that sees it
+        act_from = np.asarray(grid.forced_push.step) + 1
     cfg = evaluate.sweep_env_config(evaluate.nominal_agent(approach), plan, **overrides)
     res = run_oracle(cfg, grid.episodes, seed=seed, search=search, slopes=grid.slopes,
-                     forced_push=grid.forced_push, log=log)
+                     forced_push=grid.forced_push, log=log, act_from=act_from)
     sweeps = []
     for name, success in (("oracle-nominal", res["nominal_success"]), ("oracle", res["success"])):
         table, limits = grid.tables(success)
@@ -310,6 +337,7 @@ def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0
         sweeps.append(sw)
     meta = {"scenario": f"sweep-{grid.kind}", "plan": plan, "approach": approach, "seed": seed,
             "action": dataclasses.asdict(cfg.action),
+            "acts_from": "the step after the push" if after_push else "step 0",
             "limits": {"nominal": sweeps[0]["limits"], "oracle": sweeps[1]["limits"]}}
     return summarize(res, search, **meta), sweeps, res
 
