@@ -156,6 +156,29 @@ def test_causal_search_keeps_every_candidate_nominal_until_act_from(monkeypatch)
         oracle.oracle_sweep(grid, after_push=True)
 
 
+def test_after_push_starts_each_episode_at_the_step_after_its_push(monkeypatch):
+    grid = evaluate.push_sweep_grid([300.0], 3, directions=2, push_step=40, phases=3)
+    seen = {}
+
+    def fake_run_oracle(cfg, episodes, seed=0, search=None, slopes=None, forced_push=None, log=None,
+                        act_from=None):
+        seen["act_from"] = act_from
+        z = np.zeros(episodes, bool)
+        return {"nominal_success": z, "nominal_steps": np.zeros(episodes, int),
+                "nominal_reason": ["fall"] * episodes, "success": z, "steps": np.zeros(episodes, int),
+                "reason": ["fall"] * episodes,
+                "found_round": np.zeros(episodes, int), "candidates_simulated": np.ones(episodes, int),
+                "actions": np.zeros((episodes, 1, 3)), "horizon": 1, "history": [], "wall_s": 0.0}
+
+    monkeypatch.setattr(oracle, "run_oracle", fake_run_oracle)
+    summary, _, _ = oracle.oracle_sweep(grid, after_push=True)
+    # episode e of a point is pushed at agent step 40 + e % 3, and acts from the step after
+    assert seen["act_from"].tolist() == [41, 42, 43, 41, 42, 43]
+    assert summary["acts_from"] == "the step after the push"
+    oracle.oracle_sweep(grid)
+    assert seen["act_from"] is None
+
+
 def test_search_bookkeeping_with_a_fake_simulator(monkeypatch):
     """Batch chunks of a fixed size, candidate 0 = zero, the episodes' own keys, solved
     episodes dropped, the best kept: checked against a stand-in for run_episodes."""
