@@ -106,6 +106,21 @@ def test_proposals_respect_the_window_and_the_bound():
     assert np.std(np.diff(noise, axis=1)) < 0.5 * np.std(noise)
 
 
+def _fake_run_episodes(keys, calls, outcome):
+    """A stand-in for evaluate.run_episodes over the episodes whose reset keys are `keys`:
+    it records each call (env count, owning episode per env, actions, slopes) in `calls`
+    and scores the envs by outcome(owner, actions) -> (success bool, agent steps)."""
+    def fake(env_cfg, agent, n, seed=0, record=1, slopes=None, forced_push=None, chunk=20,
+             log=None, actions=None, reset_keys=None):
+        owner = np.array([int(np.flatnonzero((keys == k).all(axis=1))[0]) for k in np.asarray(reset_keys)])
+        calls.append({"n": n, "owner": owner, "actions": actions, "slopes": slopes})
+        success, steps = outcome(owner, actions)
+        out = {"success": success.astype(float), "steps": steps, "timeout": success.astype(float)}
+        out.update({f"reason/{r}": ((~success) & (r == "fall")).astype(float) for r in oracle.REASONS})
+        return out
+    return fake
+
+
 def test_causal_proposals_are_zero_before_act_from():
     rng = np.random.default_rng(1)
     best = np.zeros((4, 30, 4), np.float32)
@@ -124,26 +139,17 @@ def test_causal_proposals_are_zero_before_act_from():
 def test_causal_search_keeps_every_candidate_nominal_until_act_from(monkeypatch):
     episodes, horizon = 3, 12
     keys = np.asarray(evaluate.episode_keys(0, episodes))
-    seen = []
-
-    def fake_run_episodes(env_cfg, agent, n, seed=0, record=1, slopes=None, forced_push=None, chunk=20,
-                          log=None, actions=None, reset_keys=None):
-        owner = np.array([int(np.flatnonzero((keys == k).all(axis=1))[0]) for k in np.asarray(reset_keys)])
-        seen.append((owner, actions))
-        steps = np.full(n, 5.0)
-        out = {"success": np.zeros(n), "steps": steps, "timeout": np.zeros(n)}
-        out.update({f"reason/{r}": np.full(n, float(r == "fall")) for r in oracle.REASONS})
-        return out
-
-    monkeypatch.setattr(evaluate, "run_episodes", fake_run_episodes)
+    calls = []
+    never = lambda owner, actions: (np.zeros(len(owner), bool), np.full(len(owner), 5.0))  # noqa: E731
+    monkeypatch.setattr(evaluate, "run_episodes", _fake_run_episodes(keys, calls, never))
     monkeypatch.setattr(oracle, "horizon_steps", lambda env: horizon)
     cfg = evaluate.sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=horizon)
     act_from = np.array([3, 7, 11])
     res = oracle.run_oracle(cfg, episodes, search=SearchConfig(candidates=4, rounds=2, batch=6),
                             act_from=act_from)
     moved_after = np.zeros(episodes, bool)
-    for owner, actions in seen:
-        for row, e in zip(actions, owner, strict=True):
+    for call in calls:
+        for row, e in zip(call["actions"], call["owner"], strict=True):
             assert not np.any(row[:act_from[e]])
             moved_after[e] |= np.any(row[act_from[e]:])
     assert moved_after.all()  # the search still moves every episode's actions from act_from on
@@ -186,19 +192,13 @@ def test_search_bookkeeping_with_a_fake_simulator(monkeypatch):
     keys = np.asarray(evaluate.episode_keys(0, episodes))
     calls = []
 
-    def fake_run_episodes(env_cfg, agent, n, seed=0, record=1, slopes=None, forced_push=None, chunk=20,
-                          log=None, actions=None, reset_keys=None):
-        owner = np.array([int(np.flatnonzero((keys == k).all(axis=1))[0]) for k in np.asarray(reset_keys)])
-        calls.append({"n": n, "owner": owner, "actions": actions, "slopes": slopes})
+    def outcome(owner, actions):
         drive = actions[:, :, 0].mean(axis=1)
         # episode 0: always completed; 1: completed by a forward drive; 2: never
         success = (owner == 0) | ((owner == 1) & (drive > 0.3))
-        steps = np.where(success, horizon, 5 + np.round(5 * np.abs(drive))).astype(float)
-        out = {"success": success.astype(float), "steps": steps, "timeout": success.astype(float)}
-        out.update({f"reason/{r}": ((~success) & (r == "fall")).astype(float) for r in oracle.REASONS})
-        return out
+        return success, np.where(success, horizon, 5 + np.round(5 * np.abs(drive))).astype(float)
 
-    monkeypatch.setattr(evaluate, "run_episodes", fake_run_episodes)
+    monkeypatch.setattr(evaluate, "run_episodes", _fake_run_episodes(keys, calls, outcome))
     monkeypatch.setattr(oracle, "horizon_steps", lambda env: horizon)
     cfg = evaluate.sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=horizon)
     slopes = np.arange(2 * episodes, dtype=np.float32).reshape(episodes, 2) / 100
