@@ -4,6 +4,9 @@ Compiles are the cost here (~40 s each on 2 cores): one single-env step and one 
 step are compiled once per module and shared.
 """
 
+import dataclasses
+import json
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -15,8 +18,8 @@ from hrp4_mjx.control import disturbances
 from hrp4_mjx.control.robot import SCENE_XML, load_robot
 from hrp4_mjx.rl import rewards, terminations
 from hrp4_mjx.rl.env import METRIC_NAMES, FootstepEnv, wrap_for_training
-from hrp4_mjx.rl.env_config import make_env_config
-from hrp4_mjx.rl.env_state import EnvState, ForcedDisturbance
+from hrp4_mjx.rl.env_config import env_config_from_dict, make_env_config
+from hrp4_mjx.rl.env_state import PUSH_FREE, EnvState, ForcedDisturbance
 from hrp4_mjx.rl.observation import OBS_LAYOUT, observation_layout
 from hrp4_mjx.rl.terminations import REASONS, TERMINATIONS, terminal_reasons
 
@@ -458,6 +461,53 @@ def test_flat_floor_pushes_have_their_own_range_and_rate():
         make_env_config(flat_push_force_min=0.0, flat_push_force_max=-1.0)
 
 
+def test_flat_pushes_by_direction_and_on_the_torso():
+    """flat_push_direction_extra raises a flat push's magnitude by its direction relative
+    to the support footstep's heading (linear between the 8 directions, periodic, scaled
+    by the level); flat_push_body="torso" pushes only the torso on flat floors while a
+    sloped floor's pushes keep every body; bad values are refused by name."""
+    from hrp4_mjx.control import plan as plan_lib
+    from hrp4_mjx.rl.env import make_env_spec, quiet_disturbance, sample_push
+
+    extra = (0.0, 100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0)
+    cfg = make_env_config("approach3", push_probability=1.0, flat_push_probability=1.0,
+                          flat_push_force_min=400.0, flat_push_force_max=400.0,
+                          flat_push_direction_extra=extra, flat_push_body="torso")
+    spec = make_env_spec(cfg)
+    timing = plan_lib.step_timing(spec.init_walker.controller.plan, spec.init_walker.controller.tick)
+    keys = jax.random.split(jax.random.PRNGKey(3), 256)
+    heading = 0.5 * np.pi
+
+    def push(slope, level):
+        return jax.vmap(lambda k: sample_push(spec, quiet_disturbance(jnp.asarray(slope, jnp.float32)), k,
+                                              timing, level, heading))(keys)
+
+    flat = push([0.0, 0.0], 30)
+    force = np.asarray(flat.push_force)
+    relative_deg = np.degrees(np.arctan2(force[:, 1], force[:, 0]) - heading) % 360.0
+    expected = 400.0 + np.interp(relative_deg, np.arange(9) * 45.0, extra + extra[:1])
+    np.testing.assert_allclose(np.linalg.norm(force, axis=1), expected, rtol=1e-4, atol=0.05)
+    assert np.ptp(relative_deg) > 300.0  # every direction drawn
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(push([0.0, 0.0], 15).push_force), axis=1),
+                               0.5 * expected, rtol=1e-4, atol=0.05)  # level 15 of 30
+    assert np.all(np.asarray(flat.push_body) == spec.push_bodies[0])  # the torso only
+    sloped = push([0.05, 0.0], 30)  # neither option touches a sloped floor's pushes
+    size = np.linalg.norm(np.asarray(sloped.push_force), axis=1)
+    assert np.all((size >= 50.0 - 1e-3) & (size <= 150.0 + 1e-3)), size
+    assert set(np.asarray(sloped.push_body).tolist()) == set(spec.push_bodies[:2].tolist())  # double support
+    again = env_config_from_dict(json.loads(json.dumps(dataclasses.asdict(cfg))))
+    assert again.disturbance.flat_push_direction_extra == extra
+    flat_range = dict(flat_push_force_min=400.0, flat_push_force_max=500.0)
+    with pytest.raises(ValueError, match=r"flat_push_direction_extra = \(100.0,\): must be \(\) or a tuple"):
+        make_env_config(**flat_range, flat_push_direction_extra=(100.0,))
+    with pytest.raises(ValueError, match=r"flat_push_direction_extra = .*: must be \(\) or a tuple of 8"):
+        make_env_config(**flat_range, flat_push_direction_extra=(0.0,) * 7 + (-5.0,))
+    with pytest.raises(ValueError, match=r"flat_push_body = 'feet': choose one of \['any', 'torso'\]"):
+        make_env_config(**flat_range, flat_push_body="feet")
+    with pytest.raises(ValueError, match=r"flat_push_body = 'torso': shapes the flat episodes' own pushes"):
+        make_env_config(flat_push_body="torso")
+
+
 def test_step_timing_action_layout_decoding_and_bound():
     """The timing entry sits after xi and before the gate; it is clipped to [-1, 1]; a
     bound that would leave a swing no tick is refused, naming the value."""
@@ -493,6 +543,29 @@ def test_gate_cost_follows_the_episodes_floor():
         state = step(reset(jax.random.PRNGKey(0), jnp.array(slope)), open_gate)
         charged[name] = float(state.metrics["reward/gate"])
     assert charged == {"flat": pytest.approx(-5.0), "sloped": pytest.approx(-1.5)}
+
+
+def test_gate_cost_after_a_push_covers_the_window_that_follows_it():
+    """The env charges gate_open_cost_after_push on the gate_push_window agent steps after
+    the one a push began in (the steps whose actions have seen it), gate_open_cost on that
+    step itself and after the window, and counts the steps since the push in the state."""
+    env = FootstepEnv(make_env_config("hybrid", eval_plan="straight", push_probability=0.0,
+                                      curriculum=False, fixed_slope_x=0.0, fixed_slope_y=0.0,
+                                      gate_open_cost=5.0, gate_open_cost_after_push=1.0, gate_push_window=2))
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(0))
+    assert int(state.pipeline_state.steps_since_push) == PUSH_FREE
+    forced = ForcedDisturbance(push=jnp.asarray(True), push_body=jnp.asarray(env.push_bodies[0], jnp.int32),
+                               push_force=jnp.array([0.0, 50.0, 0.0]), push_offset=jnp.zeros(3))
+    quiet = forced.replace(push=jnp.asarray(False))
+    open_gate = jnp.array([0.0, 0.0, 0.0, 10.0])
+    charged, since = [], []
+    for t in range(5):
+        state = step(state, open_gate, forced if t == 1 else quiet)
+        charged.append(float(state.metrics["reward/gate"]))
+        since.append(int(state.pipeline_state.steps_since_push))
+    assert charged == pytest.approx([-5.0, -5.0, -1.0, -1.0, -5.0])
+    assert since == [PUSH_FREE, 0, 1, 2, 3]
 
 
 def test_timing_cost_charges_the_applied_timing_entry():

@@ -269,3 +269,19 @@ def test_vmap_equals_per_env():
             for k in REWARD_NAMES:
                 assert out[k].shape == (4,)
                 np.testing.assert_allclose(out[k][i], single[k], rtol=1e-6, err_msg=k)
+
+
+def test_gate_cost_after_a_push_is_its_own():
+    cfg = make_env_config("hybrid", gate_open_cost=10.0, gate_open_cost_slope=2.0,
+                          gate_open_cost_after_push=0.5)
+    assert r(cfg, gate=1.0)["gate"] == pytest.approx(-10.0)
+    assert r(cfg, gate=1.0, after_push=True)["gate"] == pytest.approx(-0.5)
+    assert r(cfg, gate=1.0, sloped_floor=True, after_push=True)["gate"] == pytest.approx(-0.5)  # any floor
+    assert r(cfg, gate=1.0, sloped_floor=True)["gate"] == pytest.approx(-2.0)
+    assert r(cfg, gate=0.0, after_push=True)["gate"] == 0.0
+    unset = make_env_config("hybrid", gate_open_cost=10.0)
+    assert r(unset, gate=1.0, after_push=True)["gate"] == pytest.approx(-10.0)
+    with pytest.raises(ValueError, match="gate_open_cost_after_push = 1.0: charges an open hybrid gate"):
+        make_env_config("approach3", gate_open_cost_after_push=1.0)
+    with pytest.raises(ValueError, match=r"RewardConfig.gate_push_window = 0: must be an int >= 1"):
+        make_env_config("hybrid", gate_push_window=0)

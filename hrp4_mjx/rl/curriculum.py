@@ -90,6 +90,11 @@ def slope_range(level, cfg: EnvConfig):
     return cfg.disturbance.slope_min * s, cfg.disturbance.slope_max * s
 
 
+def push_force_scale(level, cfg: EnvConfig) -> jax.Array:
+    """() float32: the share of the push ranges at `level`, min(1, level / force_full_level)."""
+    return jnp.clip(jnp.asarray(level, jnp.float32) / cfg.levels.force_full_level, 0.0, 1.0)
+
+
 def push_force_range(level, cfg: EnvConfig, flat_floor=False):
     """(lo, hi) () float32 range of the push force magnitude, N, at `level`:
     (push_force_min, push_force_max) * min(1, level / force_full_level), or the
@@ -98,7 +103,7 @@ def push_force_range(level, cfg: EnvConfig, flat_floor=False):
     dc = cfg.disturbance
     if not dc.disturbances:
         return jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)
-    s = jnp.clip(jnp.asarray(level, jnp.float32) / cfg.levels.force_full_level, 0.0, 1.0)
+    s = push_force_scale(level, cfg)
     lo, hi = jnp.float32(dc.push_force_min), jnp.float32(dc.push_force_max)
     if dc.flat_push_force_min is not None:
         lo = jnp.where(flat_floor, jnp.float32(dc.flat_push_force_min), lo)
@@ -132,4 +137,4 @@ def sample_plan_index(key, level, cfg: EnvConfig):
 
 
 __all__ = ["CurriculumState", "init_curriculum", "update_curriculum", "slope_range",
-           "push_force_range", "plan_pool", "PLAN_POOL", "sample_plan_index"]
+           "push_force_scale", "push_force_range", "plan_pool", "PLAN_POOL", "sample_plan_index"]

@@ -55,7 +55,14 @@ from hrp4_mjx.control.config import STEP_TIMINGS
 from hrp4_mjx.control.robot import load_robot
 from hrp4_mjx.rl import curriculum, displacement, observation, rewards, terminations
 from hrp4_mjx.rl.env_config import EnvConfig
-from hrp4_mjx.rl.env_state import PUSH_BODY_NAMES, Disturbance, EnvState, ForcedDisturbance, quiet_disturbance
+from hrp4_mjx.rl.env_state import (
+    PUSH_BODY_NAMES,
+    PUSH_FREE,
+    Disturbance,
+    EnvState,
+    ForcedDisturbance,
+    quiet_disturbance,
+)
 from hrp4_mjx.rl.observation import OBS_LAYOUT, OBS_SIZE, ObsLayout, observation_layout
 from hrp4_mjx.rl.terminations import REASONS, TERMINATIONS, terminal_reasons
 
@@ -222,7 +229,8 @@ def start_episode(spec: EnvSpec, rng, key, cur: curriculum.CurriculumState, slop
         # energy-based residual observer (unprimed: its first tick only records E, P)
         residual=residual.init_residual(spec.residual_params), residual_flag=jnp.zeros((), bool),
         obs_history=observation.first_stack(spec.layout, frame), rng=rng,
-        agent_steps=jnp.zeros((), jnp.int32), last_step_index=jnp.zeros((), jnp.int32))
+        agent_steps=jnp.zeros((), jnp.int32), last_step_index=jnp.zeros((), jnp.int32),
+        steps_since_push=jnp.asarray(PUSH_FREE, jnp.int32))
 
 
 def initial_state(spec: EnvSpec, rng, slope=None) -> EnvState:
@@ -312,11 +320,29 @@ def flat_floor(slope) -> jax.Array:
     return jnp.all(jnp.asarray(slope) == 0.0)
 
 
-def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTiming, level) -> Disturbance:
+def direction_extra_force(cfg: EnvConfig, relative_angle) -> jax.Array:
+    """() float32, N: flat_push_direction_extra at `relative_angle` (rad, counter-clockwise
+    from the support footstep's forward), linear between its 8 directions and periodic;
+    0 where it is ()."""
+    extra = cfg.disturbance.flat_push_direction_extra
+    if extra == ():
+        return jnp.zeros((), jnp.float32)
+    knots = jnp.asarray(extra + extra[:1], jnp.float32)  # 0, 45, ..., 315, 360 deg
+    step = 2.0 * jnp.pi / len(extra)
+    pos = jnp.mod(relative_angle, 2.0 * jnp.pi) / step
+    i = jnp.clip(jnp.floor(pos).astype(jnp.int32), 0, len(extra) - 1)
+    frac = pos - i
+    return (1.0 - frac) * knots[i] + frac * knots[i + 1]
+
+
+def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTiming, level,
+                heading=0.0) -> Disturbance:
     """Start a push with push_probability if none is active (body: torso, base, or the
     swing foot, the latter only in single support); force horizontal, random direction,
     magnitude from the level's range (a flat floor's own range and rate where
-    flat_push_* are set); a finished push's force is cleared."""
+    flat_push_* are set, its own body with flat_push_body, and its magnitude raised by
+    flat_push_direction_extra at the push's direction relative to `heading`, the support
+    footstep's yaw, rad); a finished push's force is cleared."""
     cfg, dc, bodies = spec.cfg, spec.cfg.disturbance, spec.push_bodies
     k_p, k_body, k_mag, k_dir, k_off, k_offdir = jax.random.split(key, 6)
     flat = flat_floor(dist.slope)
@@ -328,10 +354,15 @@ def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTimi
     start = start & (hi > 0)
     choices = jnp.where(timing.single_support, 3, 2)  # swing foot only in single support
     pick = jnp.minimum(jnp.floor(jax.random.uniform(k_body) * choices).astype(jnp.int32), choices - 1)
+    if dc.flat_push_body == "torso":
+        pick = jnp.where(flat, 0, pick)
     swing_body = jnp.where(timing.support_left, bodies[3], bodies[2])
     body = jnp.where(pick == 2, swing_body, jnp.asarray(bodies)[pick])
     mag = jax.random.uniform(k_mag, minval=lo, maxval=hi)
     ang = jax.random.uniform(k_dir, minval=-jnp.pi, maxval=jnp.pi)
+    if dc.flat_push_direction_extra != ():
+        scale = curriculum.push_force_scale(level, cfg)
+        mag = mag + jnp.where(flat, scale * direction_extra_force(cfg, ang - heading), 0.0)
     force = mag * jnp.array([jnp.cos(ang), jnp.sin(ang), 0.0])
     off_dir = jax.random.normal(k_offdir, (3,))
     off_dir = off_dir / jnp.maximum(jnp.linalg.norm(off_dir), 1e-6)
@@ -465,7 +496,8 @@ def reward_inputs(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks
         next_footstep=geometry.rel_pose(support_pose, cs.plan.pose[nxt])[:2],
         next_footstep_orig=geometry.rel_pose(support_pose, state.nominal_plan.pose[nxt])[:2],
         ang_mom=track.ang_mom[:2], ang_mom_des=track.ang_mom_des[:2], gate=act.gate,
-        sloped_floor=~flat_floor(state.disturbance.slope), timing=act.timing * act.gate)
+        sloped_floor=~flat_floor(state.disturbance.slope), timing=act.timing * act.gate,
+        after_push=state.steps_since_push < spec.cfg.reward.gate_push_window)
 
 
 def step_metrics(terms: dict, outcome: Outcome, level, push_onset, ticks: Ticks, act: Action, disp_info,
@@ -545,7 +577,8 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
     walker, timing, disp_info = apply_action(spec, state.walker, state.nominal_plan, act,
                                              state.disturbance.slope)
     dist = force_push(cfg, state.disturbance, forced)
-    dist = sample_push(spec, dist, k_push, timing, state.curriculum.level)
+    heading = walker.controller.plan.pose[timing.index, 2]  # the support footstep's yaw
+    dist = sample_push(spec, dist, k_push, timing, state.curriculum.level, heading)
     # a push (random or forced) starts when its full duration is loaded
     push_onset = dist.push_ticks_left == cfg.disturbance.push_ticks
     push_force = dist.push_force
@@ -563,7 +596,9 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
     stack = observe_step(spec, state, walker, ticks, track)
     new_state = state.replace(walker=walker, disturbance=dist, residual=res,
                               residual_flag=ticks.residual_flag[-1], obs_history=stack, rng=key,
-                              curriculum=cur, agent_steps=agent_steps, last_step_index=outcome.timing.index)
+                              curriculum=cur, agent_steps=agent_steps, last_step_index=outcome.timing.index,
+                              steps_since_push=jnp.where(push_onset, 0,
+                                                         jnp.minimum(state.steps_since_push + 1, PUSH_FREE)))
     trace = evaluation_trace(ticks, act, metrics, outcome, track, push_force)
     return new_state, Transition(obs=stack, reward=reward, done=outcome.done, truncated=outcome.truncated,
                                  terminated=outcome.terminated, metrics=metrics, reset_key=k_reset,
@@ -756,7 +791,7 @@ def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int =
 __all__ = ["FootstepEnv", "EnvSpec", "EnvState", "ForcedDisturbance", "Disturbance", "StepAux", "Transition",
            "Action", "Ticks", "Outcome", "Tracking", "make_env_spec", "make_env_controller", "initial_state",
            "start_episode", "sample_episode", "decode_action", "timing_entry", "apply_action", "force_push",
-           "flat_floor", "sample_push",
+           "flat_floor", "direction_extra_force", "sample_push",
            "run_ticks", "episode_outcome", "tracking", "reward_inputs", "step_metrics", "advance_state",
            "reset_where_done", "nominal_angular_momentum", "EpisodeStatsWrapper", "wrap_for_training",
            "REASONS", "TERMINATIONS", "terminal_reasons", "OBS_LAYOUT", "OBS_SIZE", "PUSH_BODY_NAMES",

@@ -39,6 +39,7 @@ from hrp4_mjx.control.validation import (
     fail,
     int_at_least,
     non_negative,
+    one_of,
     optional,
     positive,
     unit_interval,
@@ -147,6 +148,15 @@ class RewardConfig:
     # here lets it keep its gate open where acting pays. The slope is the episode's, which
     # the reward may know and the policy does not observe.
     gate_open_cost_slope: float | None = None
+    # not the report's: the cost of an open gate in the gate_push_window agent steps after
+    # the one a push began in (the steps on which the policy has observed it), whatever
+    # the floor; None = the costs above there too. The gate's goal is to open after a
+    # push and stay shut otherwise; one cost everywhere charges the opening the push calls
+    # for as it charges one on quiet walking, so a cost that keeps the gate shut on quiet
+    # walking also keeps it shut after pushes. 0 here with a high cost elsewhere rewards
+    # exactly the goal. The reward knows the push; the policy observes only its effect
+    gate_open_cost_after_push: float | None = None
+    gate_push_window: int = 5
     # not the report's (it has no timing action): charged on every agent step as
     # -this x u^2, u in [-1, 1] the step-timing entry applied (0 with the gate shut). The
     # entry is otherwise free, and trained timing agents walk quiet flat ground with every
@@ -188,7 +198,15 @@ _REWARD_RULES = {
     "gate_open_cost": non_negative,
     "timing_change_cost": non_negative,
     "gate_open_cost_slope": optional(non_negative, "= gate_open_cost"),
+    "gate_open_cost_after_push": optional(non_negative, "= gate_open_cost(_slope)"),
+    "gate_push_window": int_at_least(1),
 }
+
+
+# the directions of DisturbanceConfig.flat_push_direction_extra, deg counter-clockwise from
+# the support footstep's forward (those of the push polygon's 8 directions)
+PUSH_DIRECTIONS_DEG = (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0)
+FLAT_PUSH_BODIES = ("any", "torso")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,6 +247,18 @@ class DisturbanceConfig:
     flat_push_force_min: float | None = None
     flat_push_force_max: float | None = None
     flat_push_probability: float | None = None
+    # not the report's: () or 8 forces, N, added to a flat episode's push magnitude by the
+    # push's direction relative to the heading of the current support footstep, at 0, 45,
+    # ..., 315 deg counter-clockwise from forward (linear in between, scaled by the level
+    # as the range is). The nominal controller's limits differ by direction (forward and
+    # backward pushes fell 100 N lower, docs/evaluation.md), so one range is either below
+    # its limit in some directions or far above it in others; this draws every direction
+    # near its own. () (the default): the magnitude does not depend on the direction
+    flat_push_direction_extra: tuple = ()
+    # not the report's: which body a flat episode's push acts on. "any": torso, base, or
+    # the swing foot, as every other push; "torso": the torso only, the body the push
+    # polygon pushes
+    flat_push_body: str = "any"
 
     def __post_init__(self):
         validate(self, _DISTURBANCE_RULES)
@@ -240,6 +270,15 @@ class DisturbanceConfig:
                                               "must be set together (or both None)")
         if self.flat_push_force_min is not None:
             _ordered(self, "flat_push_force_min", "flat_push_force_max")
+        extra = self.flat_push_direction_extra
+        if extra != () and not (isinstance(extra, tuple) and len(extra) == len(PUSH_DIRECTIONS_DEG) and all(
+                non_negative(v) is None for v in extra)):
+            toward = ", ".join(f"{d:g}" for d in PUSH_DIRECTIONS_DEG)
+            fail(self, "flat_push_direction_extra",
+                 f"must be () or a tuple of 8 finite forces >= 0, N, toward {toward} deg")
+        if (extra != () or self.flat_push_body != "any") and self.flat_push_force_min is None:
+            name = "flat_push_direction_extra" if extra != () else "flat_push_body"
+            fail(self, name, "shapes the flat episodes' own pushes: set flat_push_force_min/max too")
         box = self.slope_box
         if box != ():
             angles = isinstance(box, tuple) and len(box) == 4 and all(
@@ -259,6 +298,7 @@ _DISTURBANCE_RULES = {
     "push_probability": unit_interval,
     "flat_fraction": unit_interval,
     "flat_push_probability": optional(unit_interval, "= push_probability"),
+    "flat_push_body": one_of(FLAT_PUSH_BODIES),
     **{name: optional(non_negative, "= " + name.replace("flat_", ""))
        for name in ("flat_push_force_min", "flat_push_force_max")},
     **{name: non_negative for name in ("push_force_min", "push_force_max", "push_offset_min",
@@ -397,7 +437,8 @@ class EnvConfig:
             fail(self, "step_timing", f"unknown step timing; choose one of {sorted(STEP_TIMINGS)}")
         if self.robot not in ROBOTS:
             fail(self, "robot", f"unknown robot; choose one of {sorted(ROBOTS)}")
-        for name, unset in (("gate_open_cost", "0"), ("gate_open_cost_slope", "None")):
+        for name, unset in (("gate_open_cost", "0"), ("gate_open_cost_slope", "None"),
+                            ("gate_open_cost_after_push", "None")):
             cost = getattr(self.reward, name)
             if cost and not self.action.gate:
                 raise ValueError(f"EnvConfig.reward.{name} = {cost!r}: charges an open hybrid gate, and "
@@ -521,4 +562,5 @@ def env_config_from_dict(saved: dict) -> EnvConfig:
 
 __all__ = ["EnvConfig", "ActionConfig", "ObservationConfig", "RewardConfig", "DisturbanceConfig",
            "CurriculumConfig", "EvaluationConfig", "ResidualConfig", "SECTIONS", "FIELD_SECTION",
-           "APPROACHES", "TRAINING_PLANS", "VALIDATION_PLANS", "make_env_config", "env_config_from_dict"]
+           "APPROACHES", "TRAINING_PLANS", "VALIDATION_PLANS", "PUSH_DIRECTIONS_DEG", "FLAT_PUSH_BODIES",
+           "make_env_config", "env_config_from_dict"]

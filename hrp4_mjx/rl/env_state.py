@@ -78,6 +78,9 @@ class EnvState:
     rng: the episode's key, split once per agent step.
     agent_steps: () int32 agent steps of this episode.
     last_step_index: () int32 footstep index at the previous agent step (r_cp's "new step").
+    steps_since_push: () int32 agent steps completed since the one a push began in (0
+      right after it; PUSH_FREE at the start of an episode and after it, capped there):
+      the reward's gate_push_window.
     """
 
     walker: ctl.WalkerState
@@ -91,6 +94,12 @@ class EnvState:
     rng: jax.Array
     agent_steps: jax.Array
     last_step_index: jax.Array
+    steps_since_push: jax.Array
 
 
-__all__ = ["EnvState", "Disturbance", "ForcedDisturbance", "quiet_disturbance", "PUSH_BODY_NAMES"]
+# EnvState.steps_since_push of an episode without a push yet (and its cap)
+PUSH_FREE = 1_000_000
+
+
+__all__ = ["EnvState", "Disturbance", "ForcedDisturbance", "quiet_disturbance", "PUSH_BODY_NAMES",
+           "PUSH_FREE"]

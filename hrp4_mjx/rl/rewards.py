@@ -82,6 +82,8 @@ class RewardInputs:
     Gate (r_gate, not in the report):
       gate: () float 0/1, the hybrid's gate this step (default 1: a policy without one).
       sloped_floor: () bool, the episode's floor is tilted (gate_open_cost_slope applies).
+      after_push: () bool, this step is within gate_push_window agent steps after the one
+        a push began in (gate_open_cost_after_push applies).
 
     Step timing (r_timing, not in the report):
       timing: () float in [-1, 1], the step-timing entry applied this step (0 without a
@@ -106,6 +108,7 @@ class RewardInputs:
     # the hybrid's gate b in {0, 1} this step (1 for a policy without a gate): r_gate
     gate: jnp.ndarray | float = 1.0
     sloped_floor: jnp.ndarray | bool = False
+    after_push: jnp.ndarray | bool = False
     timing: jnp.ndarray | float = 0.0
 
 
@@ -211,15 +214,18 @@ def ang_mom_reward(cfg: EnvConfig, ang_mom, ang_mom_des):
     return cfg.reward.w_ang_mom * jnp.exp(-e2 / cfg.reward.sigma_ang_mom**2)
 
 
-def gate_reward(cfg: EnvConfig, gate, sloped_floor=False):
+def gate_reward(cfg: EnvConfig, gate, sloped_floor=False, after_push=False):
     """r_gate, (): -c x b, the cost of an open hybrid gate (not in the report), with c =
-    gate_open_cost, or gate_open_cost_slope where the floor is sloped and that is set. 0
-    with the default costs, and for a policy without a gate only if the costs are 0: the
+    gate_open_cost, or gate_open_cost_slope where the floor is sloped and that is set, or
+    gate_open_cost_after_push within the window after a push where that is set. 0 with
+    the default costs, and for a policy without a gate only if the costs are 0: the
     caller passes b = 1 there, and EnvConfig refuses a cost without a gate."""
     r = cfg.reward
     cost = r.gate_open_cost
     if r.gate_open_cost_slope is not None:
         cost = jnp.where(_bool(sloped_floor), r.gate_open_cost_slope, r.gate_open_cost)
+    if r.gate_open_cost_after_push is not None:
+        cost = jnp.where(_bool(after_push), r.gate_open_cost_after_push, cost)
     return -_f32(cost) * _f32(gate)
 
 
@@ -254,7 +260,7 @@ def compute_rewards(cfg: EnvConfig, inputs: RewardInputs) -> dict:
                            if cfg.reward.use_footstep_bonus else zero),
         "ang_mom": (ang_mom_reward(cfg, inputs.ang_mom, inputs.ang_mom_des)
                     if cfg.reward.use_ang_mom_reward else zero),
-        "gate": gate_reward(cfg, inputs.gate, inputs.sloped_floor),
+        "gate": gate_reward(cfg, inputs.gate, inputs.sloped_floor, inputs.after_push),
         "timing": timing_reward(cfg, inputs.timing),
     }
     terms = {k: jnp.where(jnp.isfinite(v), _f32(v), 0.0) for k, v in terms.items()}
