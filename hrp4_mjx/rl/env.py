@@ -54,7 +54,7 @@ from hrp4_mjx.control import plan as plan_lib
 from hrp4_mjx.control.config import STEP_TIMINGS
 from hrp4_mjx.control.robot import load_robot
 from hrp4_mjx.rl import curriculum, displacement, observation, rewards, terminations
-from hrp4_mjx.rl.env_config import EnvConfig
+from hrp4_mjx.rl.env_config import PUSH_DIRECTIONS_DEG, EnvConfig
 from hrp4_mjx.rl.env_state import (
     PUSH_BODY_NAMES,
     PUSH_FREE,
@@ -327,12 +327,8 @@ def direction_extra_force(cfg: EnvConfig, relative_angle) -> jax.Array:
     extra = cfg.disturbance.flat_push_direction_extra
     if extra == ():
         return jnp.zeros((), jnp.float32)
-    knots = jnp.asarray(extra + extra[:1], jnp.float32)  # 0, 45, ..., 315, 360 deg
-    step = 2.0 * jnp.pi / len(extra)
-    pos = jnp.mod(relative_angle, 2.0 * jnp.pi) / step
-    i = jnp.clip(jnp.floor(pos).astype(jnp.int32), 0, len(extra) - 1)
-    frac = pos - i
-    return (1.0 - frac) * knots[i] + frac * knots[i + 1]
+    return jnp.interp(relative_angle, jnp.deg2rad(jnp.asarray(PUSH_DIRECTIONS_DEG, jnp.float32)),
+                      jnp.asarray(extra, jnp.float32), period=2.0 * jnp.pi)
 
 
 def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTiming, level,

@@ -252,8 +252,9 @@ class DisturbanceConfig:
     # ..., 315 deg counter-clockwise from forward (linear in between, scaled by the level
     # as the range is). The nominal controller's limits differ by direction (forward and
     # backward pushes fell 100 N lower, docs/evaluation.md), so one range is either below
-    # its limit in some directions or far above it in others; this draws every direction
-    # near its own. () (the default): the magnitude does not depend on the direction
+    # its limit in some directions or far above it in others; this lets each direction
+    # draw from its own range. () (the default): the magnitude does not depend on the
+    # direction
     flat_push_direction_extra: tuple = ()
     # not the report's: which body a flat episode's push acts on. "any": torso, base, or
     # the swing foot, as every other push; "torso": the torso only, the body the push
