@@ -308,6 +308,11 @@ def cmd_oracle(args) -> int:
     if args.command != "oracle":
         _check_plan_name(args.plan)
     evaluate.nominal_agent(args.approach)
+    start_agent = None
+    if getattr(args, "from_checkpoint", None) is not None:
+        if args.action:
+            raise UsageError("--from-checkpoint searches the agent's own action space: drop --action")
+        start_agent = _agent(args.from_checkpoint, "--from-checkpoint")
     if args.max_agent_steps is not None:
         overrides["max_agent_steps"] = args.max_agent_steps
     if args.command == "oracle":
@@ -323,7 +328,8 @@ def cmd_oracle(args) -> int:
                                             phases=args.phases)
         summary, sweeps, res = oracle.oracle_sweep(grid, plan=args.plan, seed=args.seed, search=search,
                                                    approach=args.approach, log=_log,
-                                                   after_push=getattr(args, "after_push", False), **overrides)
+                                                   after_push=getattr(args, "after_push", False),
+                                                   start_agent=start_agent, **overrides)
     os.makedirs(args.out, exist_ok=True)
     report.write_json(os.path.join(args.out, "oracle.json"), summary)
     # the best sequence found per episode (normalised env actions), to replay or render
@@ -550,9 +556,15 @@ def build_parser() -> argparse.ArgumentParser:
                                help="episode e of a point is pushed at agent step push-step + e %% phases")
                 add_push_body(p)
                 p.add_argument("--after-push", action="store_true",
-                               help="causal search: walk the nominal plan until the agent step after "
-                                    "the push (the first a policy sees it on); default: the search "
-                                    "may move footsteps before the push too")
+                               help="causal search: walk the nominal plan (or, with --from-checkpoint, "
+                                    "repeat the agent's actions) until the agent step after the push "
+                                    "(the first a policy sees it on); default: the search may move "
+                                    "footsteps before the push too")
+            p.add_argument("--from-checkpoint", metavar="RUN", default=None,
+                           help="search from what this trained agent did in each episode instead of "
+                                "from the zero action, in its action space (--approach is then not "
+                                "used); the sweeps are the agent's, its open-loop replay's and the "
+                                "oracle's (default: none)")
         p.add_argument("--approach", default="approach3", choices=tuple(APPROACHES),
                        help="action layout searched (hrp4_mjx.rl.env_config.APPROACHES)")
         p.add_argument("--action", action="append", default=[], metavar="KEY=VALUE",

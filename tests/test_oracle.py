@@ -121,6 +121,18 @@ def _fake_run_episodes(keys, calls, outcome):
     return fake
 
 
+def _never_completing_simulator(monkeypatch, episodes, horizon):
+    """(calls, cfg): run_episodes replaced by a stand-in in which no candidate of the
+    `episodes` episodes completes (each survives 5 agent steps), the oracle's horizon set
+    to `horizon` agent steps, and a sweep config cut there; `calls` records every call."""
+    keys = np.asarray(evaluate.episode_keys(0, episodes))
+    calls = []
+    never = lambda owner, actions: (np.zeros(len(owner), bool), np.full(len(owner), 5.0))  # noqa: E731
+    monkeypatch.setattr(evaluate, "run_episodes", _fake_run_episodes(keys, calls, never))
+    monkeypatch.setattr(oracle, "horizon_steps", lambda env: horizon)
+    return calls, evaluate.sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=horizon)
+
+
 def test_causal_proposals_are_zero_before_act_from():
     rng = np.random.default_rng(1)
     best = np.zeros((4, 30, 4), np.float32)
@@ -137,13 +149,8 @@ def test_causal_proposals_are_zero_before_act_from():
 
 
 def test_causal_search_keeps_every_candidate_nominal_until_act_from(monkeypatch):
-    episodes, horizon = 3, 12
-    keys = np.asarray(evaluate.episode_keys(0, episodes))
-    calls = []
-    never = lambda owner, actions: (np.zeros(len(owner), bool), np.full(len(owner), 5.0))  # noqa: E731
-    monkeypatch.setattr(evaluate, "run_episodes", _fake_run_episodes(keys, calls, never))
-    monkeypatch.setattr(oracle, "horizon_steps", lambda env: horizon)
-    cfg = evaluate.sweep_env_config(evaluate.nominal_agent(), "straight", max_agent_steps=horizon)
+    episodes = 3
+    calls, cfg = _never_completing_simulator(monkeypatch, episodes, 12)
     act_from = np.array([3, 7, 11])
     res = oracle.run_oracle(cfg, episodes, search=SearchConfig(candidates=4, rounds=2, batch=6),
                             act_from=act_from)
@@ -162,12 +169,88 @@ def test_causal_search_keeps_every_candidate_nominal_until_act_from(monkeypatch)
         oracle.oracle_sweep(grid, after_push=True)
 
 
+def test_causal_proposals_repeat_the_base_before_act_from():
+    rng = np.random.default_rng(2)
+    base = rng.uniform(-1.0, 1.0, (3, 20, 4)).astype(np.float32)
+    act_from = np.array([0, 6, 19])
+    for strategy in ("smooth", "iid"):
+        cand = oracle.propose(rng, base, np.full(3, 10), SearchConfig(strategy=strategy), explore=True,
+                              act_from=act_from, base=base)
+        for n, start in enumerate(act_from):
+            np.testing.assert_array_equal(cand[n, :start], base[n, :start])
+            assert np.any(cand[n, start:] != base[n, start:])  # from act_from on: searched
+        assert np.all(np.abs(cand) <= 1.0)
+
+
+def test_search_from_a_base_sequence(monkeypatch):
+    """run_oracle(base=): candidate 0 is the base (cut to the horizon, clipped to the
+    bound), the search moves around it, and a causal search repeats it until act_from."""
+    episodes, horizon = 2, 12
+    calls, cfg = _never_completing_simulator(monkeypatch, episodes, horizon)
+    base = np.random.default_rng(3).uniform(-1.5, 1.5, (episodes, horizon + 5, 3)).astype(np.float32)
+    want = np.clip(base[:, :horizon], -1.0, 1.0)
+    act_from = np.array([4, 9])
+    oracle.run_oracle(cfg, episodes, search=SearchConfig(candidates=3, rounds=2, batch=6),
+                      act_from=act_from, base=base)
+    first = calls[0]
+    for e in range(episodes):
+        rows = first["actions"][first["owner"] == e]
+        np.testing.assert_array_equal(rows[0], want[e])  # candidate 0
+        assert np.any(rows[1:] != want[e])
+    for call in calls:
+        for row, e in zip(call["actions"], call["owner"], strict=True):
+            np.testing.assert_array_equal(row[:act_from[e]], want[e, :act_from[e]])
+    with pytest.raises(ValueError, match="base must have shape"):
+        oracle.run_oracle(cfg, episodes, base=np.zeros((episodes, horizon, 4)))
+
+
+def test_agent_start_keeps_a_hybrids_actions_only_where_its_gate_was_open(monkeypatch):
+    from hrp4_mjx.rl.env_config import make_env_config
+
+    cfg = make_env_config("hybrid", step_timing_bound=15)  # 3 displacement + timing + gate
+    action = np.zeros((2, 3, 5), np.float32)
+    action[:, :, :4] = 0.4
+    action[0, :, 4] = [1.0, -1.0, 1.0]  # episode 0: gate open, closed, open
+    action[1, :, 4] = 1.0
+    live = np.array([[True, True, True], [True, True, False]])  # episode 1 ended after 2 steps
+
+    def fake(env_cfg, agent, n, seed=0, record=1, slopes=None, forced_push=None, chunk=20, log=None):
+        assert record == n == 2
+        return {"trace": {"action": action, "live": live}, "success": np.array([1.0, 0.0])}
+
+    monkeypatch.setattr(evaluate, "run_episodes", fake)
+    base, success = oracle.agent_start(evaluate.nominal_agent(), cfg, 2)
+    assert success.tolist() == [True, False]
+    assert base.shape == (2, 3, 4)
+    np.testing.assert_allclose(base[0, :, 0], [0.4, 0.0, 0.4], rtol=1e-6)
+    np.testing.assert_allclose(base[1, :, 3], [0.4, 0.4, 0.0], rtol=1e-6)
+    # replayed through full_actions the gate is open exactly where the agent's was
+    np.testing.assert_array_equal(oracle.full_actions(base, cfg)[0, :, 4], [1.0, -1.0, 1.0])
+
+
+def test_a_trained_agents_actions_replayed_open_loop_repeat_its_episode(grid):
+    """agent_start's sequence, replayed open loop (the search's candidate 0), walks the
+    agent's closed-loop episode again: the same CoM path, outcome and length."""
+    agent = evaluate.load_agent("agents/approach3_timing_push")
+    cfg = evaluate.sweep_env_config(agent, "straight", max_agent_steps=STEPS)
+    n, push = grid.episodes, grid.forced_push
+    base, success = oracle.agent_start(agent, cfg, n, forced_push=push)
+    closed = evaluate.run_episodes(cfg, agent, n, record=n, forced_push=push)
+    assert np.any(base != 0)  # the agent acts: not the nominal walk
+    replay = evaluate.run_episodes(cfg, agent, n, record=n, forced_push=push,
+                                   actions=oracle.full_actions(base, cfg))
+    assert success.tolist() == (replay["success"] > 0).tolist()
+    np.testing.assert_array_equal(replay["steps"], closed["steps"])
+    live = closed["trace"]["live"]
+    np.testing.assert_allclose(replay["trace"]["com_pos"][live], closed["trace"]["com_pos"][live], atol=1e-5)
+
+
 def test_after_push_starts_each_episode_at_the_step_after_its_push(monkeypatch):
     grid = evaluate.push_sweep_grid([300.0], 3, directions=2, push_step=40, phases=3)
     seen = {}
 
     def fake_run_oracle(cfg, episodes, seed=0, search=None, slopes=None, forced_push=None, log=None,
-                        act_from=None):
+                        act_from=None, base=None):
         seen["act_from"] = act_from
         z = np.zeros(episodes, bool)
         return {"nominal_success": z, "nominal_steps": np.zeros(episodes, int),
@@ -263,6 +346,10 @@ def _run(*args):
     (("oracle", "--scenario", "sim1", "--action", "action_bound=0"),
      "ActionConfig.action_bound = 0: must be a finite number > 0"),
     (("oracle-sweep-slope", "--action", "anti_collision"), "'anti_collision': expected KEY=VALUE"),
+    (("oracle-sweep-push", "--from-checkpoint", "nowhere"),
+     "--from-checkpoint 'nowhere' is not a run folder"),
+    (("oracle-sweep-push", "--from-checkpoint", "agents/approach3", "--action", "action_bound=0.05"),
+     "drop --action"),
 ])
 def test_cli_rejects_bad_flags(tmp_path, args, needle):
     out = _run(*args, "--out", str(tmp_path / "o"))

@@ -291,6 +291,7 @@ def _episode_program(env_cfg: EnvConfig, agent: Agent, record: int, chunk: int, 
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(_bcast(live, a), a, b), new, state)
         rec = {k: v[:record] for k, v in aux.trace.items()}
         rec["p_act"] = p_act[:record]
+        rec["action"] = action[:record]  # the normalised action the env took (the oracle replays it)
         rec["live"] = live[:record]
         rec["com_vel_error"] = m["com_vel_error"][:record]
         return (state, finished | ended, acc, det, key, i + 1), rec

@@ -33,7 +33,11 @@ On a push sweep the search may be made causal (`oracle_sweep(after_push=True)`,
 step after the push, the first on which a policy observes it. Without it the best
 sequences also move footsteps and step timings before the push, which only knowing the
 push allows; with it the bound is that of a policy that tracks the plan until pushed
-(a hybrid whose gate opens on the push).
+(a hybrid whose gate opens on the push). It may also start from a trained agent
+(`oracle_sweep(start_agent=)`, `--from-checkpoint`): candidate 0 is then what the agent
+did in each episode, replayed open loop (`agent_start`), and the search perturbs that;
+with the causal search every candidate repeats the agent's actions until the step after
+the push, so it asks whether the agent's own walk up to the push leaves a rescue.
 Perturbations ("smooth", "window") are piecewise linear in time between knots every
 `knot_every` agent steps (a footstep lasts 7 agent steps at the report's 40 / 30 tick
 timing), knot values N(0, sigma^2) with sigma drawn per candidate from SIGMAS (coarse and
@@ -144,11 +148,12 @@ def smooth_noise(rng: np.random.Generator, n: int, horizon: int, dims: int, knot
 
 
 def propose(rng: np.random.Generator, best: np.ndarray, fail_step: np.ndarray, search: SearchConfig,
-            explore: bool, act_from: np.ndarray | None = None) -> np.ndarray:
+            explore: bool, act_from: np.ndarray | None = None, base: np.ndarray | None = None) -> np.ndarray:
     """Candidates (N, T, D) around best (N, T, D) (one row per candidate, already repeated),
     fail_step (N,): the best's agent steps survived. explore: round 0 (no failure step
     known yet: the whole horizon is perturbed). act_from (N,) or None: the first agent step
-    each candidate may act on; before it every candidate is the zero action (nominal)."""
+    each candidate may act on; before it every candidate is `base` (N, T, D), or the zero
+    action (nominal) without one."""
     n, horizon, dims = best.shape
     t = np.arange(horizon)[None, :]
     if search.strategy == "iid":
@@ -161,7 +166,8 @@ def propose(rng: np.random.Generator, best: np.ndarray, fail_step: np.ndarray, s
             noise = noise * ((t >= f - search.window) & (t < f + search.window // 2))[..., None]
         cand = np.clip(best + noise, -1.0, 1.0).astype(np.float32)
     if act_from is not None:
-        cand = cand * (t >= np.asarray(act_from)[:, None])[..., None]
+        fixed = np.zeros_like(cand) if base is None else base
+        cand = np.where((t >= np.asarray(act_from)[:, None])[..., None], cand, fixed).astype(np.float32)
     return cand
 
 
@@ -179,13 +185,16 @@ def _outcomes(res: dict) -> tuple[np.ndarray, np.ndarray, list]:
 
 def run_oracle(env_cfg: EnvConfig, episodes: int, seed: int = 0, search: SearchConfig | None = None,
                slopes: np.ndarray | None = None, forced_push: evaluate.ForcedPush | None = None,
-               log=None, act_from: np.ndarray | None = None) -> dict:
+               log=None, act_from: np.ndarray | None = None, base: np.ndarray | None = None) -> dict:
     """Search every episode of `run_episodes(env_cfg, ., episodes, seed, slopes=,
     forced_push=)` (see the module docstring). act_from (E,) or None: episode e's
-    candidates are the zero action before agent step act_from[e] (a causal search: e.g.
-    the step after the push, the first a policy could answer it on). Returns per-episode
-    arrays: nominal_* (candidate 0, the zero action), success / steps / reason / round of
-    the best candidate, its actions (E, T, A), candidates simulated; plus per-round totals."""
+    candidates are the base action before agent step act_from[e] (a causal search: e.g.
+    the step after the push, the first a policy could answer it on). base (E, T', D) or
+    None: the searched entries of a sequence to start from (`agent_start`: what an agent
+    did), instead of the zero action; cut or padded with zeros to the horizon. Returns
+    per-episode arrays: nominal_* (candidate 0: the zero action, or the base), success /
+    steps / reason / round of the best candidate, its actions (E, T, A), candidates
+    simulated; plus per-round totals."""
     search = search or SearchConfig()
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -206,6 +215,13 @@ def run_oracle(env_cfg: EnvConfig, episodes: int, seed: int = 0, search: SearchC
     batch = min(search.batch, episodes * cands)  # one env count for every call: one compile
 
     best = np.zeros((episodes, horizon, dims), np.float32)
+    if base is not None:
+        base = np.asarray(base, np.float32)
+        if base.ndim != 3 or base.shape[0] != episodes or base.shape[2] != dims:
+            raise ValueError(f"base must have shape ({episodes}, T, {dims}), got {base.shape}")
+        n = min(horizon, base.shape[1])
+        best[:, :n] = np.clip(base[:, :n], -1.0, 1.0)
+    start = best.copy()  # candidate 0 of every episode, and what a causal search keeps until act_from
     best_success = np.zeros(episodes, bool)
     best_steps = np.zeros(episodes, np.int64)
     best_round = np.zeros(episodes, np.int64)
@@ -227,9 +243,9 @@ def run_oracle(env_cfg: EnvConfig, episodes: int, seed: int = 0, search: SearchC
         owner = np.repeat(todo, counts)  # (calls * batch,) episode of each env
         first = np.concatenate([[0], np.cumsum(counts)[:-1]])  # each episode's first slot
         cand = propose(rng, best[owner], best_steps[owner], search, explore=rnd == 0,
-                       act_from=None if act_from is None else act_from[owner])
+                       act_from=None if act_from is None else act_from[owner], base=start[owner])
         if rnd == 0:
-            cand[first] = 0.0  # candidate 0: the zero action, the nominal controller
+            cand[first] = start[todo]  # candidate 0: the zero action (nominal), or the base
         success = np.zeros(len(owner), bool)
         steps = np.zeros(len(owner), np.int64)
         reasons = []
@@ -272,6 +288,26 @@ def run_oracle(env_cfg: EnvConfig, episodes: int, seed: int = 0, search: SearchC
             "wall_s": time.time() - t0}
 
 
+def agent_start(agent: evaluate.Agent, env_cfg: EnvConfig, episodes: int, seed: int = 0,
+                slopes: np.ndarray | None = None, forced_push: evaluate.ForcedPush | None = None,
+                log=None) -> tuple[np.ndarray, np.ndarray]:
+    """(base (E, T, searched_dims), success (E,) bool): what `agent` did in each episode of
+    `run_episodes(env_cfg, agent, episodes, seed, slopes=, forced_push=)`, closed loop, as
+    the searched entries of an open-loop sequence for run_oracle's `base` (zeros after its
+    episode ended; a hybrid's displacement and timing zeroed where its gate was closed, so
+    `full_actions` opens the gate exactly where the agent did), and whether it completed
+    each. Replayed open loop the sequence should repeat the agent's episode; the search's
+    candidate 0 shows whether it does (a batch of another size may round differently)."""
+    res = evaluate.run_episodes(env_cfg, agent, episodes, seed=seed, record=episodes, slopes=slopes,
+                                forced_push=forced_push, chunk=_CHUNK, log=log)
+    actions = np.where(res["trace"]["live"][..., None], res["trace"]["action"], 0.0).astype(np.float32)
+    dims = searched_dims(env_cfg)
+    base = actions[..., :dims]
+    if env_cfg.action.gate:
+        base = base * (actions[..., dims:dims + 1] > 0.0)
+    return np.clip(base, -1.0, 1.0), res["success"] > 0
+
+
 def summarize(res: dict, search: SearchConfig, **meta) -> dict:
     """oracle.json: totals (Wilson 95% intervals), the search's settings and per-episode
     results; `meta` (scenario, seed, ...) first."""
@@ -309,14 +345,20 @@ def oracle_scenario(scenario: str, episodes: int, seed: int = 0, search: SearchC
 
 def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0,
                  search: SearchConfig | None = None, approach: str = "approach3", log=None,
-                 after_push: bool = False, **overrides) -> tuple[dict, list, dict]:
+                 after_push: bool = False, start_agent: evaluate.Agent | None = None,
+                 **overrides) -> tuple[dict, list, dict]:
     """(oracle.json, [nominal sweep, oracle sweep], raw results) on a slope / push sweep's
     episodes (`evaluate.slope_sweep_grid` / `push_sweep_grid`, the ones `sweep_slope` /
     `sweep_push` run). The two sweeps have `sweep_<kind>`'s shape (table, limits all /
     any per direction): the nominal's from candidate 0, the oracle's from its best.
     after_push (push sweeps): search only sequences that walk the nominal plan until the
     agent step after the push, the first on which a policy observes it; without it the
-    search may also move footsteps before the push, which only knowing it allows."""
+    search may also move footsteps before the push, which only knowing it allows.
+    start_agent: search from what this trained agent did in each episode (`agent_start`)
+    instead of the zero action, in its action layout (`approach` is then not used): with
+    after_push every candidate repeats the agent's actions until the step after the push,
+    so the bound is that of a policy that walks as this agent does until pushed. The
+    sweeps are then [the agent's (closed loop), its replay (candidate 0), the oracle's]."""
     search = search or SearchConfig()
     act_from = None
     if after_push:
@@ -324,11 +366,19 @@ def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0
             raise ValueError(f"after_push needs a push sweep's grid, got a {grid.kind} sweep")
         # a push acts in the ticks of its agent step; the next step is the first that sees it
         act_from = np.asarray(grid.forced_push.step) + 1
-    cfg = evaluate.sweep_env_config(evaluate.nominal_agent(approach), plan, **overrides)
+    cfg = evaluate.sweep_env_config(start_agent or evaluate.nominal_agent(approach), plan, **overrides)
+    base = agent_success = None
+    if start_agent is not None:
+        base, agent_success = agent_start(start_agent, cfg, grid.episodes, seed=seed, slopes=grid.slopes,
+                                          forced_push=grid.forced_push, log=log)
     res = run_oracle(cfg, grid.episodes, seed=seed, search=search, slopes=grid.slopes,
-                     forced_push=grid.forced_push, log=log, act_from=act_from)
+                     forced_push=grid.forced_push, log=log, act_from=act_from, base=base)
     sweeps = []
-    for name, success in (("oracle-nominal", res["nominal_success"]), ("oracle", res["success"])):
+    rows = [("oracle-nominal", res["nominal_success"]), ("oracle", res["success"])]
+    if start_agent is not None:
+        rows = [(start_agent.name, agent_success), (f"replay-{start_agent.name}", res["nominal_success"]),
+                (f"oracle-from-{start_agent.name}", res["success"])]
+    for name, success in rows:
         table, limits = grid.tables(success)
         sw = {"kind": grid.kind, "agent": name, "plan": plan, **grid.meta,
               "unit": "deg" if grid.kind == "slope" else "N", "table": table, "limits": limits,
@@ -338,9 +388,19 @@ def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0
     meta = {"scenario": f"sweep-{grid.kind}", "plan": plan, "approach": approach, "seed": seed,
             "action": dataclasses.asdict(cfg.action),
             "acts_from": "the step after the push" if after_push else "step 0",
-            "limits": {"nominal": sweeps[0]["limits"], "oracle": sweeps[1]["limits"]}}
+            "limits": {"nominal": sweeps[0]["limits"], "oracle": sweeps[-1]["limits"]}}
+    if start_agent is not None:
+        meta["approach"] = None
+        meta["starts_from"] = start_agent.name
+        meta["limits"] = {"agent": sweeps[0]["limits"], "replay": sweeps[1]["limits"],
+                          "oracle": sweeps[2]["limits"]}
+        # candidate 0 is the agent's sequence replayed open loop: where its outcome differs
+        # from the agent's own, the search did not start from the agent's episode
+        meta["agent_success"] = [bool(x) for x in agent_success]
+        meta["replay_matches_agent"] = int(np.sum(agent_success == res["nominal_success"]))
     return summarize(res, search, **meta), sweeps, res
 
 
-__all__ = ["SearchConfig", "STRATEGIES", "SIGMAS", "run_oracle", "summarize", "oracle_scenario",
-           "oracle_sweep", "propose", "smooth_noise", "full_actions", "searched_dims", "horizon_steps"]
+__all__ = ["SearchConfig", "STRATEGIES", "SIGMAS", "run_oracle", "agent_start", "summarize",
+           "oracle_scenario", "oracle_sweep", "propose", "smooth_noise", "full_actions", "searched_dims",
+           "horizon_steps"]
