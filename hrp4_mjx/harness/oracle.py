@@ -305,7 +305,7 @@ def agent_start(agent: evaluate.Agent, env_cfg: EnvConfig, episodes: int, seed: 
     base = actions[..., :dims]
     if env_cfg.action.gate:
         base = base * (actions[..., dims:dims + 1] > 0.0)
-    return np.clip(base, -1.0, 1.0), res["success"] > 0
+    return base, res["success"] > 0  # run_oracle clips the base to the bound
 
 
 def summarize(res: dict, search: SearchConfig, **meta) -> dict:
@@ -374,26 +374,26 @@ def oracle_sweep(grid: evaluate.SweepGrid, plan: str = "straight", seed: int = 0
     res = run_oracle(cfg, grid.episodes, seed=seed, search=search, slopes=grid.slopes,
                      forced_push=grid.forced_push, log=log, act_from=act_from, base=base)
     sweeps = []
-    rows = [("oracle-nominal", res["nominal_success"]), ("oracle", res["success"])]
-    if start_agent is not None:
-        rows = [(start_agent.name, agent_success), (f"replay-{start_agent.name}", res["nominal_success"]),
-                (f"oracle-from-{start_agent.name}", res["success"])]
-    for name, success in rows:
+    if start_agent is None:  # (key in oracle.json's limits, sweep name, success)
+        rows = [("nominal", "oracle-nominal", res["nominal_success"]), ("oracle", "oracle", res["success"])]
+    else:
+        rows = [("agent", start_agent.name, agent_success),
+                ("replay", f"replay-{start_agent.name}", res["nominal_success"]),
+                ("oracle", f"oracle-from-{start_agent.name}", res["success"])]
+    for _, name, success in rows:
         table, limits = grid.tables(success)
         sw = {"kind": grid.kind, "agent": name, "plan": plan, **grid.meta,
               "unit": "deg" if grid.kind == "slope" else "N", "table": table, "limits": limits,
               "episodes_per_point": grid.episodes_per_point,
               "wall_s": res["wall_s"], "device": str(jax.devices()[0].device_kind)}
         sweeps.append(sw)
-    meta = {"scenario": f"sweep-{grid.kind}", "plan": plan, "approach": approach, "seed": seed,
+    meta = {"scenario": f"sweep-{grid.kind}", "plan": plan,
+            "approach": approach if start_agent is None else None, "seed": seed,
             "action": dataclasses.asdict(cfg.action),
             "acts_from": "the step after the push" if after_push else "step 0",
-            "limits": {"nominal": sweeps[0]["limits"], "oracle": sweeps[-1]["limits"]}}
+            "limits": {key: sw["limits"] for (key, _, _), sw in zip(rows, sweeps, strict=True)}}
     if start_agent is not None:
-        meta["approach"] = None
         meta["starts_from"] = start_agent.name
-        meta["limits"] = {"agent": sweeps[0]["limits"], "replay": sweeps[1]["limits"],
-                          "oracle": sweeps[2]["limits"]}
         # candidate 0 is the agent's sequence replayed open loop: where its outcome differs
         # from the agent's own, the search did not start from the agent's episode
         meta["agent_success"] = [bool(x) for x in agent_success]
