@@ -446,11 +446,13 @@ def build_parser() -> argparse.ArgumentParser:
     def add_checkpoints(p, repeatable, nominal_help):
         if repeatable:
             p.add_argument("--checkpoint", nargs="+", action="extend", metavar="RUN",
-                           help=f"run folder(s) of trained agents (repeatable) "
+                           help=f"run folder(s) of trained agents (repeatable; a folder "
+                                f"RUN/checkpoints/<step> picks that checkpoint, else the newest) "
                                 f"(default: none: {nominal_help})")
         else:
             p.add_argument("--checkpoint", metavar="RUN",
-                           help=f"run folder of a trained agent (default: none: {nominal_help})")
+                           help=f"run folder of a trained agent (RUN/checkpoints/<step> picks that "
+                                f"checkpoint, else the newest) (default: none: {nominal_help})")
 
     def add_push_body(p):
         p.add_argument("--push-body", default="torso", help="torso | base (the pushed body)")

@@ -1,9 +1,9 @@
-"""Ship a trained agent: copy a run folder's config, newest checkpoint and metrics into
-agents/<name>/, and store reference observations with the agent's deterministic actions
-(and the hybrid's p(act)) on them, so a CPU test can check that the shipped checkpoint is
-the one that produced them.
+"""Ship a trained agent: copy a run folder's config, newest checkpoint (or the one named,
+RUN/checkpoints/<step>) and metrics into agents/<name>/, and store reference observations
+with the agent's deterministic actions (and the hybrid's p(act)) on them, so a CPU test
+can check that the shipped checkpoint is the one that produced them.
 
-    python scripts/ship_agent.py --run RUN_DIR --out agents/approach3 [--scenario sim3]
+    python scripts/ship_agent.py --run RUN_DIR[/checkpoints/STEP] --out agents/approach3 [--scenario sim3]
 
 The observations come from the agent itself walking the scenario (4 episodes, the first
 --steps agent steps), so they are the states the agent meets, pushes and slopes included.
@@ -21,21 +21,42 @@ KEEP = ("config.json", "summary.json", "metrics.csv", "train_metrics.csv")
 
 
 def copy_run(run_dir: str, out: str) -> int:
-    """Copies KEEP and the newest checkpoint folder; returns its step."""
+    """Copies KEEP and the newest checkpoint folder; returns its step. run_dir may instead
+    name one checkpoint folder of a run (RUN/checkpoints/<step>, e.g. the best of a sweep
+    over the run's checkpoints): that one is shipped, the metrics keep only the rows up to
+    its step, and summary.json, which describes the run's end, is left out."""
     from hrp4_mjx.rl import training
 
-    found = training.latest_checkpoint(run_dir)
-    if found is None:
-        raise ValueError(f"--run {run_dir!r}: no checkpoint under {run_dir}/checkpoints")
-    path, step = found
+    try:
+        run_dir, path, step = training.resolve_checkpoint(run_dir)
+    except ValueError as e:
+        raise ValueError(f"--run: {e}") from None
+    newest = training.latest_checkpoint(run_dir)[1]
     os.makedirs(os.path.join(out, "checkpoints"), exist_ok=True)
     for name in KEEP:
-        if os.path.exists(os.path.join(run_dir, name)):
-            shutil.copy2(os.path.join(run_dir, name), os.path.join(out, name))
+        src = os.path.join(run_dir, name)
+        if not os.path.exists(src) or (step < newest and name == "summary.json"):
+            continue
+        if step < newest and name.endswith(".csv"):
+            copy_csv_rows_up_to(src, os.path.join(out, name), step)
+        else:
+            shutil.copy2(src, os.path.join(out, name))
     dest = os.path.join(out, "checkpoints", os.path.basename(path))
     shutil.rmtree(dest, ignore_errors=True)
     shutil.copytree(path, dest)
     return step
+
+
+def copy_csv_rows_up_to(src: str, dest: str, step: int) -> None:
+    """The header and the rows of a run's metrics CSV whose `step` is at most `step`."""
+    import csv
+
+    with open(src, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or rows[0][:1] != ["step"]:
+        raise ValueError(f"{src}: expected a metrics CSV whose first column is 'step'")
+    with open(dest, "w", newline="") as f:
+        csv.writer(f).writerows([rows[0]] + [r for r in rows[1:] if float(r[0]) <= step])
 
 
 def reference_observations(out: str, scenario: str, steps: int, episodes: int = 4, seed: int = 0):
@@ -79,7 +100,8 @@ def write_reference(out: str, obs, scenario: str = "", seed: int = 0, agent=None
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--run", required=True, help="run folder of a training (python -m train --out)")
+    p.add_argument("--run", required=True, help="run folder of a training (python -m train --out), or "
+                   "one of its checkpoint folders, RUN/checkpoints/<step>, to ship that checkpoint")
     p.add_argument("--out", required=True, help="the agent's folder, e.g. agents/approach3")
     p.add_argument("--scenario", default="sim3", help="where the reference observations come from")
     p.add_argument("--steps", type=int, default=40, help="agent steps per episode recorded")

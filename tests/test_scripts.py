@@ -48,16 +48,23 @@ def test_session_driver_start_refuses_a_session_under_way(tmp_path):
     assert sorted(os.listdir(tmp_path / "session")) == ["started"]
 
 
-def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
-    """gpu_train_chain.sh with `python3` replaced by a recorder: a run folder under IN is
-    resumed, another run starts from INIT_FROM, each gets its own RUN_SETS after the
-    profile's, and every agent is evaluated on EVAL_SCENARIOS and on the push ring."""
+def _python3_recorder(tmp_path):
+    """(bin folder, log): a `python3` in the bin folder that only appends its arguments to
+    the log, so a GPU script run with the folder first on PATH shows what it would run."""
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     log = tmp_path / "calls.log"
     fake = bin_dir / "python3"
     fake.write_text(f'#!/usr/bin/env bash\necho "$*" >> {log}\n')
     fake.chmod(0o755)
+    return bin_dir, log
+
+
+def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
+    """gpu_train_chain.sh with `python3` replaced by a recorder: a run folder under IN is
+    resumed, another run starts from INIT_FROM, each gets its own RUN_SETS after the
+    profile's, and every agent is evaluated on EVAL_SCENARIOS and on the push ring."""
+    bin_dir, log = _python3_recorder(tmp_path)
     (tmp_path / "in" / "h5" / "checkpoints").mkdir(parents=True)
     profile = tmp_path / "profile.txt"
     profile.write_text("# a comment\nflat_fraction=0.25\n\nlearning_rate=3e-4\n")
@@ -88,6 +95,43 @@ def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
             assert any(c.startswith(f"-m eval scenario --checkpoint {runs}/{name} --scenario {s} "
                                     "--episodes 256") for c in evals), (name, s)
     assert {p.name for p in (tmp_path / "out").iterdir()} == {"runs.tgz", "evals.tgz", "logs.tgz"}
+
+
+def test_checkpoint_sweep_sweeps_nominal_and_each_named_checkpoint(tmp_path):
+    """gpu_checkpoint_sweep.sh with `python3` replaced by a recorder: nominal and every
+    RUN:STEP get one sweep-push each, on that checkpoint folder; a checkpoint that is not
+    there is refused by name before anything runs; with too little time left a sweep is
+    not started, and what finished is still packed."""
+    bin_dir, log = _python3_recorder(tmp_path)
+    run = tmp_path / "a3tg"
+    for step in ("000000000100", "000000000200"):
+        (run / "checkpoints" / step).mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "WORK": str(tmp_path / "work"),
+           "OUT": str(tmp_path / "out"), "JOBS": "2", "FORCES": "300,400"}
+    script = os.path.join(REPO, "scripts", "gpu_checkpoint_sweep.sh")
+
+    def sweep(deadline, *items):
+        return subprocess.run(["bash", script, str(deadline), *items], cwd=REPO, env=env,
+                              capture_output=True, text=True, timeout=60)
+
+    out = sweep(600, f"{run}:000000000200", f"{run}:000000000100")
+    assert out.returncode == 0, out.stderr
+    calls = sorted(log.read_text().splitlines())
+    sweeps = str(tmp_path / "work" / "ckpt_sweep" / "sweeps")
+    tail = "--forces 300,400 --episodes 5 --phases 5 --out"
+    assert calls == sorted([
+        f"-m eval sweep-push {tail} {sweeps}/nominal",
+        *(f"-m eval sweep-push --checkpoint {run}/checkpoints/{s} {tail} {sweeps}/a3tg_{s}"
+          for s in ("000000000100", "000000000200"))])
+    assert {p.name for p in (tmp_path / "out").iterdir()} == {"sweeps.tgz", "logs.tgz"}
+    log.unlink()
+    out = sweep(600, f"{run}:000000000300")
+    assert out.returncode == 2 and f"no checkpoint {run}/checkpoints/000000000300" in out.stderr
+    assert not log.exists()
+    out = sweep(40, f"{run}:000000000100")  # 40 s: every sweep would start with 20 s left
+    assert out.returncode == 0, out.stderr
+    assert not log.exists() and "a3tg_000000000100: not started" in out.stdout
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -58,6 +58,39 @@ def test_run_folder_and_checkpoints(standard_run):
     assert "episode/sps" in summary["final_training_episodes"]
 
 
+def test_an_earlier_checkpoint_folder_loads_that_checkpoint(standard_run, tmp_path):
+    """RUN/checkpoints/<step> names one checkpoint of a run (a sweep over a run's
+    checkpoints picks an earlier one than the newest): load_networks and load_agent read
+    that one, and the agent is named after the run and that step."""
+    from brax.training import checkpoint as brax_checkpoint
+
+    from hrp4_mjx.harness import evaluate
+
+    run = standard_run[0]
+    steps = sorted(int(c) for c in os.listdir(os.path.join(run, "checkpoints")))
+    first = os.path.join(run, "checkpoints", f"{steps[0]:012d}")
+    assert training.resolve_checkpoint(run) == (os.path.abspath(run), training.latest_checkpoint(run)[0],
+                                                steps[-1])
+    assert training.resolve_checkpoint(first) == (os.path.abspath(run), os.path.abspath(first), steps[0])
+    _, _, params, step = training.load_networks(first)
+    _, _, newest, newest_step = training.load_networks(run)
+    assert (step, newest_step) == (steps[0], steps[-1])
+    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(brax_checkpoint.load(first)),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # not the newest: training moved the normaliser's statistics on
+    assert int(np.asarray(params[0].count)) < int(np.asarray(newest[0].count))
+    assert evaluate.load_agent(first).name == f"{os.path.basename(run)}@{steps[0]}"
+    # a checkpoint folder outside a run, and a folder with no checkpoint, are named
+    loose = tmp_path / "checkpoints" / "000000000200"
+    loose.mkdir(parents=True)
+    with pytest.raises(ValueError, match="has no config.json"):
+        training.resolve_checkpoint(str(loose))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no checkpoint under .*empty/checkpoints"):
+        training.resolve_checkpoint(str(tmp_path / "empty"))
+
+
 def test_csv_rows_with_new_columns_keep_every_value(tmp_path):
     path = str(tmp_path / "m.csv")
     training.append_csv_row(path, {"step": 1, "episode/sps": 5.0})
@@ -232,6 +265,19 @@ def test_hybrid_head_trains_and_checkpoints(standard_run, tmp_path):
     assert set(np.unique(np.asarray(action[:, -1]))) <= {-1.0, 1.0}  # the deterministic gate
     trained, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))
     np.testing.assert_allclose(np.asarray(trained), np.asarray(action), atol=1e-6)
+
+
+def test_init_from_warns_when_the_mirror_setting_differs(capsys):
+    """A source trained without the mirror, into a mirror-symmetric run: the weights carry
+    over but the policy does not, and init_params_from says so; the same setting is quiet."""
+    agent = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                         "agents", "approach3")
+    for mirror in (True, False):
+        cfg = training.TrainConfig(preset="approach3", env_overrides=(("frame_stack", 4),),
+                                   mirror_symmetric=mirror, init_from=agent)
+        training.init_params_from(agent, cfg, cfg.env_config())
+        err = capsys.readouterr().err
+        assert ("mirror_symmetric differs (False there, True here)" in err) == mirror, err
 
 
 def test_init_from_a_shipped_agent_keeps_its_outputs_and_refuses_mismatches():
@@ -424,6 +470,26 @@ def test_a_shipped_agent_tells_its_checkpoint_from_a_swapped_one(standard_run, t
     os.remove(os.path.join(shipped, evaluate.REFERENCE_ACTIONS))
     with pytest.raises(FileNotFoundError, match="ship_agent"):
         evaluate.reference_action_error(shipped)
+
+
+def test_shipping_an_earlier_checkpoint_keeps_the_metrics_up_to_it(standard_run, tmp_path):
+    """ship_agent's --run RUN/checkpoints/<step>: that checkpoint only, the metrics rows up to
+    its step, and no summary.json (it describes the run's end)."""
+    ship = _ship_agent_script()
+    run = standard_run[0]
+    steps = sorted(int(c) for c in os.listdir(os.path.join(run, "checkpoints")))
+    shipped = str(tmp_path / "early")
+    assert ship.copy_run(os.path.join(run, "checkpoints", f"{steps[0]:012d}"), shipped) == steps[0]
+    assert os.listdir(os.path.join(shipped, "checkpoints")) == [f"{steps[0]:012d}"]
+    assert not os.path.exists(os.path.join(shipped, "summary.json"))
+    with open(os.path.join(run, "metrics.csv")) as f:
+        rows = list(csv.reader(f))
+    with open(os.path.join(shipped, "metrics.csv")) as f:
+        kept = list(csv.reader(f))
+    assert kept == [rows[0]] + [r for r in rows[1:] if float(r[0]) <= steps[0]]
+    assert len(kept) < len(rows)  # the later rows are gone
+    with pytest.raises(ValueError, match="--run: no checkpoint under"):
+        ship.copy_run(str(tmp_path / "nothing"), str(tmp_path / "x"))
 
 
 def test_bad_config_fails_before_compiling():

@@ -82,7 +82,8 @@ def nominal_agent(approach: str = "approach3") -> Agent:
 
 
 def load_agent(run_dir: str, deterministic: bool = True) -> Agent:
-    """A trained agent from a run folder (newest checkpoint)."""
+    """A trained agent from a run folder (newest checkpoint) or one of its checkpoint
+    folders (RUN/checkpoints/<step>), named "<run folder's name>@<step>"."""
     from brax.training.agents.ppo import networks as ppo_networks
 
     from hrp4_mjx.rl import training
@@ -99,7 +100,8 @@ def load_agent(run_dir: str, deterministic: bool = True) -> Agent:
         def gate_prob(obs):
             logits = networks.policy_network.apply(params[0], params[1], obs)
             return dist.gate_prob(logits)
-    name = f"{os.path.basename(os.path.normpath(run_dir))}@{step}"
+    run_name = os.path.basename(training.resolve_checkpoint(run_dir)[0])
+    name = f"{run_name}@{step}"
     return Agent(name=name, env_cfg=env_cfg, act=act, gate_prob=gate_prob)
 
 

@@ -205,6 +205,26 @@ def latest_checkpoint(run_dir: str) -> tuple[str, int] | None:
     return os.path.join(ckpt_dir, f"{steps[-1]:012d}"), steps[-1]
 
 
+def resolve_checkpoint(path: str) -> tuple[str, str, int]:
+    """(run folder, checkpoint folder, step) named by path: a run folder (its newest
+    checkpoint) or one checkpoint folder of a run, RUN/checkpoints/<step>, which picks an
+    earlier checkpoint than the newest (e.g. the one a sweep over the run's checkpoints
+    found best). ValueError names the path when it is neither."""
+    path = os.path.abspath(path)  # orbax restores only from absolute paths
+    parent = os.path.dirname(path)
+    name = os.path.basename(path)
+    if name.isdigit() and os.path.basename(parent) == "checkpoints" and os.path.isdir(path):
+        run_dir = os.path.dirname(parent)
+        if not os.path.isfile(os.path.join(run_dir, "config.json")):
+            raise ValueError(f"checkpoint {path!r}: its run folder {run_dir!r} has no config.json")
+        return run_dir, path, int(name)
+    found = latest_checkpoint(path)
+    if found is None:
+        raise ValueError(f"no checkpoint under {path}/checkpoints (a run folder, or one of its "
+                         "checkpoints/<step> folders, is expected)")
+    return path, found[0], found[1]
+
+
 def append_csv_row(path: str, row: dict) -> None:
     """Appends row to the CSV at path under the file's own header. A row with columns the
     header lacks (brax logs only episode/sps while no training episode has ended yet; a
@@ -524,6 +544,13 @@ def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
                          f"there, {dst_layout.frame_stack} of {list(dst_layout.names)} here: frame_stack and "
                          "the observation's flags must match; only the step-timing entries may be dropped "
                          "and the floor tilt added)")
+    src_mirror = bool(src_train.get("mirror_symmetric", False))
+    if src_mirror != cfg.mirror_symmetric:
+        # the weights carry over, but a mirror-symmetric policy averages the network with its
+        # mirror image, so switching the mirror changes the policy the run starts from
+        print(f"[train] warning: {where}: mirror_symmetric differs ({src_mirror} there, "
+              f"{cfg.mirror_symmetric} here): the run starts from the source's weights, not "
+              "from its policy", file=sys.stderr)
     src_normalize = bool(src_train.get("normalize_observations", True))
     if src_normalize != cfg.normalize_observations:
         raise ValueError(f"{where}: normalize_observations differs ({src_normalize} there, "
@@ -690,17 +717,15 @@ def save_checkpoint(root: str, step: int, params) -> str:
 
 
 def load_networks(run_dir: str):
-    """(env_cfg, networks, params, step) from a run's newest checkpoint.
+    """(env_cfg, networks, params, step) from a run's newest checkpoint, or from the
+    checkpoint folder run_dir names (RUN/checkpoints/<step>; resolve_checkpoint).
 
     brax 0.14.2's `checkpoint.load_policy` fails for stock configs, so the networks are
     rebuilt from the run's config.json (its env config nested, or flat as run folders
     written before the sub-configs have it) with the same factory, and the parameters
     (normalizer, policy, value) are restored with orbax through brax's `checkpoint.load`.
     """
-    run_dir = os.path.abspath(run_dir)  # orbax restores only from absolute paths
-    found = latest_checkpoint(run_dir)
-    if found is None:
-        raise ValueError(f"no checkpoint under {run_dir}/checkpoints")
+    run_dir, ckpt_path, step = resolve_checkpoint(run_dir)
     with open(os.path.join(run_dir, "config.json")) as f:
         saved = json.load(f)
     env_cfg = env_config_from_dict(saved["env"])  # nested, or flat (run folders before the split)
@@ -715,8 +740,8 @@ def load_networks(run_dir: str):
                                action_layer_bias=saved["train"].get("action_layer_bias", False),
                                mirror_symmetric=saved["train"].get("mirror_symmetric", False))(
         env["observation_size"], env["action_size"], preprocess_observations_fn=preprocess)
-    params = brax_checkpoint.load(found[0])
-    return env_cfg, networks, params, found[1]
+    params = brax_checkpoint.load(ckpt_path)
+    return env_cfg, networks, params, step
 
 
 def load_policy(run_dir: str, deterministic: bool = True):
