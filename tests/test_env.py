@@ -568,6 +568,36 @@ def test_gate_cost_after_a_push_covers_the_window_that_follows_it():
     assert since == [PUSH_FREE, 0, 1, 2, 3]
 
 
+def test_act_after_push_window_applies_the_action_only_after_a_push():
+    """act_after_push_window = 2: the same full action every step is applied only on the 2
+    agent steps after the one a push began in (the plan is displaced there and nowhere
+    else), and a hybrid's shut gate still shuts it; a negative window is refused."""
+    from hrp4_mjx.rl.env import decode_action
+
+    cfg = make_env_config("approach3", eval_plan="straight", push_probability=0.0, curriculum=False,
+                          fixed_slope_x=0.0, fixed_slope_y=0.0, act_after_push_window=2)
+    env = FootstepEnv(cfg)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(0))
+    forced = ForcedDisturbance(push=jnp.asarray(True), push_body=jnp.asarray(env.push_bodies[0], jnp.int32),
+                               push_force=jnp.array([0.0, 50.0, 0.0]), push_offset=jnp.zeros(3))
+    quiet = forced.replace(push=jnp.asarray(False))
+    acted, moved = [], []
+    for t in range(5):
+        state = step(state, jnp.array([1.0, 0.0, 0.0]), forced if t == 1 else quiet)
+        acted.append(float(state.metrics["intervened"]))
+        moved.append(float(state.metrics["displacement_norm"]) > 1e-6)
+    assert acted == [0.0, 0.0, 1.0, 1.0, 0.0]
+    assert moved == [False, False, True, True, False]
+    hybrid = make_env_config("hybrid", act_after_push_window=2)
+    shut, opened = jnp.array([1.0, 0.0, 0.0, -1.0]), jnp.array([1.0, 0.0, 0.0, 1.0])
+    assert float(decode_action(hybrid, shut, jnp.bool_(False), 0).gate) == 0.0
+    assert float(decode_action(hybrid, opened, jnp.bool_(False), 1).gate) == 1.0
+    assert float(decode_action(hybrid, opened, jnp.bool_(False), 2).gate) == 0.0
+    with pytest.raises(ValueError, match="act_after_push_window = -1: must be an int >= 0"):
+        make_env_config(act_after_push_window=-1)
+
+
 def test_timing_cost_charges_the_applied_timing_entry():
     """A step-timing entry of 0.5 is charged timing_change_cost x 0.25 by the env's reward;
     0 is free; the hybrid's shut gate applies no timing and is charged nothing."""

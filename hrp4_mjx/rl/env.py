@@ -274,15 +274,19 @@ def timing_entry(cfg: EnvConfig) -> int | None:
     return action_layout(cfg).get("timing")
 
 
-def decode_action(cfg: EnvConfig, action, residual_flag) -> Action:
+def decode_action(cfg: EnvConfig, action, residual_flag, steps_since_push=PUSH_FREE) -> Action:
     """Action (3,) [+xi] [+timing] [+gate] in [-1, 1] -> Action; with cfg.residual.residual_gate (evaluation)
-    the displacement acts only while the observer flags a disturbance."""
+    the displacement acts only while the observer flags a disturbance, and with
+    cfg.action.act_after_push_window = N only on the N agent steps after a push's
+    (steps_since_push < N: EnvState's count, 0 on the step after the push's)."""
     ac, layout = cfg.action, action_layout(cfg)
     delta = action[:3] * ac.action_bound
     xi = displacement.map_xi(action[layout["xi"]], cfg) if "xi" in layout else jnp.asarray(ac.xi, jnp.float32)
     gate = (action[layout["gate"]] > 0.0).astype(jnp.float32) if "gate" in layout else jnp.ones(())
     if cfg.residual.residual_gate:
         gate = gate * residual_flag.astype(jnp.float32)
+    if ac.act_after_push_window > 0:
+        gate = gate * (jnp.asarray(steps_since_push) < ac.act_after_push_window).astype(jnp.float32)
     applied = jnp.clip(delta, -ac.action_bound, ac.action_bound) * gate
     timing = jnp.clip(action[layout["timing"]], -1.0, 1.0) if "timing" in layout else jnp.zeros(())
     return Action(delta=delta, xi=xi, gate=gate, applied=applied, timing=timing)
@@ -569,7 +573,7 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
     """One agent step WITHOUT the reset: (the episode's own EnvState after it, Transition)."""
     cfg = spec.cfg
     key, k_push, k_reset = jax.random.split(state.rng, 3)
-    act = decode_action(cfg, action, state.residual_flag)
+    act = decode_action(cfg, action, state.residual_flag, state.steps_since_push)
     walker, timing, disp_info = apply_action(spec, state.walker, state.nominal_plan, act,
                                              state.disturbance.slope)
     dist = force_push(cfg, state.disturbance, forced)

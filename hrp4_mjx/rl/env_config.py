@@ -76,6 +76,12 @@ class ActionConfig:
     # of the next swing not yet begun to its nominal length + round(u x this) ticks
     # (displacement.retime_plan); must stay below the controller's ss_ticks.
     step_timing_bound: int = 0
+    # Privileged, not the report's (0: off). N > 0 applies the action (displacement and
+    # timing) only on the N agent steps after the one a push began in; the env knows when
+    # it pushes. The policy then walks the nominal plan until pushed and learns only its
+    # answer, which is what the oracle's causal search from nominal's walk does. It is an
+    # upper bound for such a head paired with a push detector, not a deployable gate.
+    act_after_push_window: int = 0
 
     def __post_init__(self):
         validate(self, _ACTION_RULES)
@@ -86,6 +92,7 @@ _ACTION_RULES = {
     **bool_rules(ActionConfig),
     "ticks_per_step": int_at_least(1),
     "step_timing_bound": int_at_least(0),
+    "act_after_push_window": int_at_least(0),
     **{name: unit_interval for name in ("xi", "xi_min", "xi_max")},
     **{name: optional(positive, "from the robot's sole") for name in ("collision_box_x", "collision_box_y")},
     **{name: positive for name in ("action_bound", "saturation_xy", "saturation_yaw")},
