@@ -79,8 +79,9 @@ class ActionConfig:
     # Privileged, not the report's (0: off). N > 0 applies the action (displacement and
     # timing) only on the N agent steps after the one a push began in; the env knows when
     # it pushes. The policy then walks the nominal plan until pushed and learns only its
-    # answer, which is what the oracle's causal search from nominal's walk does. It is an
-    # upper bound for such a head paired with a push detector, not a deployable gate.
+    # answer, as the oracle's causal search from nominal's walk does (which may act on
+    # every step after the push). Not a deployable gate: with a push detector in its place,
+    # the pair does at most as well where the detector opens it on at most those N steps.
     act_after_push_window: int = 0
 
     def __post_init__(self):
