@@ -16,8 +16,10 @@ import shutil
 import sys
 
 
-def mirror_agent(source: str, out: str) -> str:
-    """Write OUT as SOURCE's config.json (mirror_symmetric set) and checkpoints/; returns out."""
+def copy_agent(source: str, out: str, edit, source_key: str) -> str:
+    """Write OUT as SOURCE's checkpoints/ and its config.json changed by edit(saved) (which
+    raises SystemExit where the change does not apply); the source is recorded under
+    source_key. Returns out."""
     config_path = os.path.join(source, "config.json")
     if not os.path.isfile(config_path) or not os.path.isdir(os.path.join(source, "checkpoints")):
         raise SystemExit(f"{source!r} is not a run or agent folder (needs config.json and checkpoints/)")
@@ -25,15 +27,23 @@ def mirror_agent(source: str, out: str) -> str:
         raise SystemExit(f"{out!r} exists: choose a new folder")
     with open(config_path) as f:
         saved = json.load(f)
-    if saved["train"].get("mirror_symmetric", False):
-        raise SystemExit(f"{source!r} is mirror-symmetric already")
-    saved["train"]["mirror_symmetric"] = True
-    saved["mirrored_from"] = os.path.normpath(source)
+    edit(saved)
+    saved[source_key] = os.path.normpath(source)
     os.makedirs(out)
     shutil.copytree(os.path.join(source, "checkpoints"), os.path.join(out, "checkpoints"))
     with open(os.path.join(out, "config.json"), "w") as f:
         json.dump(saved, f, indent=2)
     return out
+
+
+def mirror_agent(source: str, out: str) -> str:
+    """Write OUT as SOURCE's config.json (mirror_symmetric set) and checkpoints/; returns out."""
+    def edit(saved):
+        if saved["train"].get("mirror_symmetric", False):
+            raise SystemExit(f"{source!r} is mirror-symmetric already")
+        saved["train"]["mirror_symmetric"] = True
+
+    return copy_agent(source, out, edit, "mirrored_from")
 
 
 if __name__ == "__main__":

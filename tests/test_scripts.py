@@ -192,6 +192,37 @@ def test_push_phases_names_the_step_under_way_at_the_push():
     assert mod.footstep_at_push(index, 4) == 5
 
 
+def test_window_agent_script_sets_the_window_and_keeps_the_parameters(tmp_path):
+    """scripts/window_agent.py copies an agent with act_after_push_window set: its env
+    config has the window, its parameters are the source's; a bad window is named, and an
+    existing folder and a folder without checkpoints are refused."""
+    import json
+
+    import jax
+
+    from hrp4_mjx.rl.training import load_networks
+
+    script = _script_module("window_agent")
+    src = os.path.join(REPO, "agents", "approach3_timing_push")
+    out = script.window_agent(src, str(tmp_path / "w5"), 5)
+    with open(os.path.join(out, "config.json")) as f:
+        saved = json.load(f)
+    assert saved["windowed_from"] == os.path.normpath(src)
+    cfg, _, params, step = load_networks(out)
+    src_cfg, _, src_params, src_step = load_networks(src)
+    assert cfg.action.act_after_push_window == 5 and src_cfg.action.act_after_push_window == 0
+    assert step == src_step
+    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(src_params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(SystemExit, match="window -1: .*act_after_push_window = -1: must be an int >= 0"):
+        script.window_agent(src, str(tmp_path / "bad"), -1)
+    assert not (tmp_path / "bad").exists()
+    with pytest.raises(SystemExit, match="exists: choose a new folder"):
+        script.window_agent(src, out, 5)
+    with pytest.raises(SystemExit, match="not a run or agent folder"):
+        script.window_agent(str(tmp_path), str(tmp_path / "none"), 5)
+
+
 def test_mirror_agent_script_switches_the_mirror_on_when_loaded(tmp_path):
     """scripts/mirror_agent.py copies an agent with mirror_symmetric set, and load_networks
     builds the policy its config.json names: the same parameters act mirror-symmetrically
