@@ -192,6 +192,55 @@ def test_push_phases_names_the_step_under_way_at_the_push():
     assert mod.footstep_at_push(index, 4) == 5
 
 
+def test_training_outcomes_splits_flat_and_sloped_by_hand():
+    """scripts/training_outcomes.py's table on a made-up batch of 5 episodes: flat means a
+    slope of exactly zero about both axes (episode 3 tilts about y only, so it is sloped);
+    an episode ending with two reasons counts under both; one cut off counts as unfinished."""
+    from hrp4_mjx.rl.terminations import REASONS
+
+    mod = _script_module("training_outcomes")
+    z = np.zeros(5)
+    res = {"slope": np.array([[0, 0], [0, 0], [0.05, 0.01], [0, 0.02], [0, 0]]),
+           "success": np.array([1, 0, 0, 1, 0]), "finished": np.array([True, True, True, True, False]),
+           "steps": np.array([320, 40, 60, 320, 100]), "interventions": np.array([10, 0, 6, 0, 10]),
+           "detect": {"pushes": np.array([2, 1, 0, 1, 0])},
+           **{f"reason/{r}": z.copy() for r in REASONS}}
+    res["reason/fall"][1] = 1
+    res["reason/feet_collision"][[1, 2]] = 1
+    out = mod.outcome_table(res)
+    assert [out[k]["episodes"] for k in ("all", "flat", "sloped")] == [5, 3, 2]
+    assert out["flat"]["successes"] == 1 and out["sloped"]["successes"] == 1
+    assert out["flat"]["pushed_episodes"] == 2 and out["sloped"]["pushed_episodes"] == 1
+    assert out["flat"]["pushes_per_episode"] == 1.0
+    assert out["flat"]["ended_by"]["fall"] == 1 and out["flat"]["ended_by"]["feet_collision"] == 1
+    assert out["sloped"]["ended_by"]["feet_collision"] == 1 and out["sloped"]["ended_by"]["fall"] == 0
+    assert out["flat"]["unfinished"] == 1 and out["sloped"]["unfinished"] == 0
+    assert out["sloped"]["agent_steps_mean"] == 190.0
+    assert out["flat"]["acting_step_fraction"] == 20 / 460  # episodes 0, 1, 4
+    assert out["sloped"]["acting_step_fraction"] == 6 / 380
+    lo, hi = out["flat"]["success_ci95"]
+    assert lo < 1 / 3 < hi
+
+
+def test_training_outcomes_overrides_win_and_a_bad_key_is_named():
+    """scripts/training_outcomes.py --set: a profile's variant of a run's env config (the
+    flat keys win, everything else is the run's), no items = the config itself, and a
+    misspelt key or an out-of-range value is refused by name."""
+    from hrp4_mjx.rl.env_config import make_env_config
+
+    mod = _script_module("training_outcomes")
+    cfg = make_env_config("approach3_timing", flat_fraction=0.6, act_after_push_window=5, max_agent_steps=320)
+    assert mod.with_overrides(cfg, []) is cfg
+    new = mod.with_overrides(cfg, ["flat_fraction=1.0", "flat_push_probability=0.04"])
+    assert (new.disturbance.flat_fraction, new.disturbance.flat_push_probability) == (1.0, 0.04)
+    assert new.action.act_after_push_window == 5 and new.max_agent_steps == 320
+    assert new.action == cfg.action and new.observation == cfg.observation
+    with pytest.raises(ValueError, match="flat_fractio"):
+        mod.with_overrides(cfg, ["flat_fractio=1.0"])
+    with pytest.raises(ValueError, match="flat_fraction = 2"):
+        mod.with_overrides(cfg, ["flat_fraction=2"])
+
+
 def test_window_agent_script_sets_the_window_and_keeps_the_parameters(tmp_path):
     """scripts/window_agent.py copies an agent with act_after_push_window set: its env
     config has the window, its parameters are the source's; a bad window is named, and an
