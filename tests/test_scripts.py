@@ -241,6 +241,33 @@ def test_training_outcomes_overrides_win_and_a_bad_key_is_named():
         mod.with_overrides(cfg, ["flat_fraction=2"])
 
 
+@pytest.mark.parametrize("profile", sorted(glob.glob(os.path.join(REPO, "scripts", "train_profile_*.txt"))),
+                         ids=os.path.basename)
+def test_training_profile_builds_its_configs(profile):
+    """Every scripts/train_profile_*.txt is what gpu_train_chain.sh passes as --set items:
+    each line a TrainConfig or EnvConfig key (as `python -m train` splits them), and the
+    values build a valid TrainConfig and EnvConfig under a step-timing preset (a bad key or
+    value would fail only on the GPU machine, after the install)."""
+    import dataclasses
+
+    from hrp4_mjx.rl import training
+    from hrp4_mjx.rl.env_config import FIELD_SECTION
+    from train import __main__ as train_cli
+
+    with open(profile) as f:
+        items = [line.strip() for line in f if line.strip() and not line.startswith("#")]
+    assert items
+    train_kw, env_kw = train_cli.split_sets(items, {f.name for f in dataclasses.fields(training.TrainConfig)},
+                                            set(FIELD_SECTION))
+    cfg = training.TrainConfig(preset="approach3_timing", env_overrides=tuple(sorted(env_kw.items())),
+                               **train_kw)
+    env_cfg = cfg.env_config()
+    for key, value in env_kw.items():  # every override reached its sub-config
+        section = FIELD_SECTION[key]
+        sub = env_cfg if section is None else getattr(env_cfg, section)
+        assert getattr(sub, key) == value, key
+
+
 def test_window_agent_script_sets_the_window_and_keeps_the_parameters(tmp_path):
     """scripts/window_agent.py copies an agent with act_after_push_window set: its env
     config has the window, its parameters are the source's; a bad window is named, and an
