@@ -40,23 +40,25 @@ def outcome_table(res: dict) -> dict:
     flat = np.all(np.asarray(res["slope"]) == 0.0, axis=1)
     pushes = np.asarray(res["detect"]["pushes"])
     success = np.asarray(res["success"]) > 0
+    steps, acting = np.asarray(res["steps"]), np.asarray(res["interventions"])
+    unfinished = ~np.asarray(res["finished"])
+    ended = {r: np.asarray(res[f"reason/{r}"]) > 0 for r in REASONS}
     table = {}
     for name, mask in (("all", np.ones_like(flat)), ("flat", flat), ("sloped", ~flat)):
-        n = int(mask.sum())
+        n, done = int(mask.sum()), int((success & mask).sum())
         table[name] = {
             "episodes": n,
-            "successes": int((success & mask).sum()),
-            "success_ci95": list(evaluate.wilson_interval(int((success & mask).sum()), n)) if n else None,
+            "successes": done,
+            "success_ci95": list(evaluate.wilson_interval(done, n)) if n else None,
             "pushed_episodes": int(((pushes > 0) & mask).sum()),
             "pushes_per_episode": float(pushes[mask].mean()) if n else None,
             # an episode ending with several reasons at once counts under each
-            "ended_by": {r: int(((np.asarray(res[f"reason/{r}"]) > 0) & mask).sum()) for r in REASONS},
-            "unfinished": int((~np.asarray(res["finished"]) & mask).sum()),
-            "agent_steps_mean": float(np.asarray(res["steps"])[mask].mean()) if n else None,
+            "ended_by": {r: int((e & mask).sum()) for r, e in ended.items()},
+            "unfinished": int((unfinished & mask).sum()),
+            "agent_steps_mean": float(steps[mask].mean()) if n else None,
             # the share of agent steps whose action moved the plan: the samples on which
             # PPO's policy gradient sees the action matter (0 for the nominal controller)
-            "acting_step_fraction": (float(np.asarray(res["interventions"])[mask].sum()
-                                           / max(np.asarray(res["steps"])[mask].sum(), 1)) if n else None),
+            "acting_step_fraction": float(acting[mask].sum() / max(steps[mask].sum(), 1)) if n else None,
         }
     return table
 
