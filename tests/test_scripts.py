@@ -248,19 +248,14 @@ def test_training_profile_builds_its_configs(profile):
     each line a TrainConfig or EnvConfig key (as `python -m train` splits them), and the
     values build a valid TrainConfig and EnvConfig under a step-timing preset (a bad key or
     value would fail only on the GPU machine, after the install)."""
-    import dataclasses
-
-    from hrp4_mjx.rl import training
     from hrp4_mjx.rl.env_config import FIELD_SECTION
     from train import __main__ as train_cli
 
     with open(profile) as f:
         items = [line.strip() for line in f if line.strip() and not line.startswith("#")]
     assert items
-    train_kw, env_kw = train_cli.split_sets(items, {f.name for f in dataclasses.fields(training.TrainConfig)},
-                                            set(FIELD_SECTION))
-    cfg = training.TrainConfig(preset="approach3_timing", env_overrides=tuple(sorted(env_kw.items())),
-                               **train_kw)
+    cfg = train_cli.train_config("approach3_timing", items)
+    env_kw = dict(cfg.env_overrides)
     env_cfg = cfg.env_config()
     for key, value in env_kw.items():  # every override reached its sub-config
         section = FIELD_SECTION[key]

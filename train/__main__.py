@@ -109,6 +109,20 @@ def split_sets(items, train_fields, env_fields):
     return train_kw, env_kw
 
 
+def train_config(preset: str, items, **flags):
+    """TrainConfig of `preset` with --set KEY=VALUE `items` (TrainConfig keys as fields,
+    EnvConfig keys as env_overrides) and the flags' fields (num_envs, seed, ...): what
+    `python -m train` trains, and what a profile file's lines build."""
+    from hrp4_mjx.rl import training
+    from hrp4_mjx.rl.env_config import FIELD_SECTION
+
+    train_fields = {f.name for f in dataclasses.fields(training.TrainConfig)}
+    env_fields = set(FIELD_SECTION)  # flat keys, routed to their sub-configs by make_env_config
+    train_kw, env_kw = split_sets(items, train_fields, env_fields)
+    return training.TrainConfig(preset=preset, env_overrides=tuple(sorted(env_kw.items())),
+                                **flags, **train_kw)
+
+
 def check_resume(cfg, out: str, resume: bool) -> None:
     """The resume problems training.train() refuses (training.resume_point), before any
     device work; and no silent restart over an existing run."""
@@ -149,14 +163,9 @@ def main(argv=None) -> int:
         if args.distributed:  # before anything touches a device
             jax.distributed.initialize()
         from hrp4_mjx.rl import training
-        from hrp4_mjx.rl.env_config import FIELD_SECTION
 
-        train_fields = {f.name for f in dataclasses.fields(training.TrainConfig)}
-        env_fields = set(FIELD_SECTION)  # flat keys, routed to their sub-configs by make_env_config
-        train_kw, env_kw = split_sets(args.set, train_fields, env_fields)
-        cfg = training.TrainConfig(preset=args.preset, num_envs=args.num_envs, num_timesteps=args.timesteps,
-                                   seed=args.seed, init_from=args.init_from,
-                                   env_overrides=tuple(sorted(env_kw.items())), **train_kw)
+        cfg = train_config(args.preset, args.set, num_envs=args.num_envs, num_timesteps=args.timesteps,
+                           seed=args.seed, init_from=args.init_from)
         cfg.check_batch(jax.local_device_count())
         check_resume(cfg, args.out, args.resume)
     except (ValueError, TypeError) as e:
