@@ -582,12 +582,14 @@ def test_act_after_push_window_applies_the_action_only_after_a_push():
     forced = ForcedDisturbance(push=jnp.asarray(True), push_body=jnp.asarray(env.push_bodies[0], jnp.int32),
                                push_force=jnp.array([0.0, 50.0, 0.0]), push_offset=jnp.zeros(3))
     quiet = forced.replace(push=jnp.asarray(False))
-    acted, moved = [], []
+    acted, moved, gate = [], [], []
     for t in range(5):
         state = step(state, jnp.array([1.0, 0.0, 0.0]), forced if t == 1 else quiet)
         acted.append(float(state.metrics["intervened"]))
         moved.append(float(state.metrics["displacement_norm"]) > 1e-6)
+        gate.append(float(state.metrics["gate_open"]))
     assert acted == [0.0, 0.0, 1.0, 1.0, 0.0]
+    assert gate == acted  # the gate_open metric (the gated PPO loss's mask) is the window
     assert moved == [False, False, True, True, False]
     hybrid = make_env_config("hybrid", act_after_push_window=2)
     shut, opened = jnp.array([1.0, 0.0, 0.0, -1.0]), jnp.array([1.0, 0.0, 0.0, 1.0])

@@ -267,6 +267,33 @@ def test_hybrid_head_trains_and_checkpoints(standard_run, tmp_path):
     np.testing.assert_allclose(np.asarray(trained), np.asarray(action), atol=1e-6)
 
 
+def test_gated_policy_loss_leaves_the_policy_where_no_gate_opens(tmp_path):
+    """policy_loss_on_gated_steps with the push window and no pushes: the env never applies
+    the action, so the policy's loss and its gradient are 0 and its parameters end exactly
+    where they began (brax's loss would move them: its entropy bonus alone does), while
+    the value network and the normaliser learn. The mask stays out of the logs; the
+    per-episode gate count (episode/gate_open) is logged and 0."""
+    from brax.training import checkpoint as brax_checkpoint
+
+    run = str(tmp_path / "gated")
+    cfg = training.TrainConfig(preset="approach3", num_timesteps=200, policy_loss_on_gated_steps=True,
+                               env_overrides=(("disturbances", False), ("max_agent_steps", 60),
+                                              ("act_after_push_window", 5)), **TINY)
+    training.train(cfg, run, progress=False)
+    ckpts = sorted(os.listdir(os.path.join(run, "checkpoints")))
+    first = brax_checkpoint.load(os.path.join(run, "checkpoints", ckpts[0]))
+    last = brax_checkpoint.load(os.path.join(run, "checkpoints", ckpts[-1]))
+    assert int(ckpts[-1]) >= 200
+    for a, b in zip(jax.tree_util.tree_leaves(first[1]), jax.tree_util.tree_leaves(last[1]), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # the policy
+    value_pairs = zip(jax.tree_util.tree_leaves(first[2]), jax.tree_util.tree_leaves(last[2]), strict=True)
+    assert any(np.any(np.asarray(a) != np.asarray(b)) for a, b in value_pairs)  # the value network
+    with open(os.path.join(run, "train_metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert rows and "episode/gate_open" in rows[0] and "episode/policy_loss_mask" not in rows[0]
+    assert all(float(r["episode/gate_open"]) == 0.0 for r in rows if r["episode/gate_open"])
+
+
 def test_init_from_warns_when_the_mirror_setting_differs(capsys):
     """A source trained without the mirror, into a mirror-symmetric run: the weights carry
     over but the policy does not, and init_params_from says so; the same setting is quiet."""

@@ -53,7 +53,7 @@ from hrp4_mjx.control import disturbances, geometry, kinematics, residual
 from hrp4_mjx.control import plan as plan_lib
 from hrp4_mjx.control.config import STEP_TIMINGS
 from hrp4_mjx.control.robot import load_robot
-from hrp4_mjx.rl import curriculum, displacement, observation, rewards, terminations
+from hrp4_mjx.rl import curriculum, displacement, gated_loss, observation, rewards, terminations
 from hrp4_mjx.rl.env_config import PUSH_DIRECTIONS_DEG, EnvConfig
 from hrp4_mjx.rl.env_state import (
     PUSH_BODY_NAMES,
@@ -69,7 +69,7 @@ from hrp4_mjx.rl.terminations import REASONS, TERMINATIONS, terminal_reasons
 # per-step metrics besides reward/<term> and termination/<reason> (brax sums each over an
 # episode: the level at the episode's end, success 0/1, pushes received, ...)
 STEP_METRICS = ("level", "plan_completed", "pushes", "displacement_norm", "com_vel_error", "intervened",
-                "residual_flagged", "mpc/failed_ticks", "mpc/max_primal_residual")
+                "gate_open", "residual_flagged", "mpc/failed_ticks", "mpc/max_primal_residual")
 METRIC_NAMES = (tuple(f"reward/{k}" for k in rewards.REWARD_NAMES)
                 + tuple(f"termination/{t.name}" for t in TERMINATIONS) + STEP_METRICS)
 
@@ -516,6 +516,9 @@ def step_metrics(terms: dict, outcome: Outcome, level, push_onset, ticks: Ticks,
                     "com_vel_error": jnp.nan_to_num(jnp.linalg.norm(track.com_vel[:2]
                                                                     - track.vref_world[:2])),
                     "intervened": act.gate * (jnp.max(jnp.abs(act.delta)) > 0),
+                    # the action's gate this step (learned, push window, residual): 1 where the
+                    # env applied it; per episode, the agent steps it acted on
+                    "gate_open": jnp.asarray(act.gate, jnp.float32),
                     "residual_flagged": jnp.any(ticks.residual_flag).astype(jnp.float32)})
     assert set(metrics) == set(METRIC_NAMES), sorted(set(metrics) ^ set(METRIC_NAMES))
     return metrics
@@ -757,13 +760,23 @@ class EpisodeStatsWrapper(Wrapper):
     """brax's EpisodeWrapper bookkeeping (info['episode_metrics'], info['episode_done'])
     for an env that ends and resets its own episodes: sums of the reward and of every
     metric over the current episode, restarted after a done. No step counting, no
-    forced truncation (the env truncates itself). Pure: returns a new info dict."""
+    forced truncation (the env truncates itself). Pure: returns a new info dict.
+
+    loss_mask: also this step's `gate_open` (not summed) under gated_loss.MASK_KEY, the
+    mask of the PPO loss that trains the policy on the gated steps only (brax's unroll
+    keeps info['episode_metrics'] per sample)."""
+
+    def __init__(self, env: Env, loss_mask: bool = False):
+        super().__init__(env)
+        self.loss_mask = loss_mask
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
         zeros = jnp.zeros(rng.shape[:-1])
         metrics = {"sum_reward": zeros, "length": zeros}
         metrics.update({k: zeros for k in state.metrics})
+        if self.loss_mask:
+            metrics[gated_loss.MASK_KEY] = zeros
         return state.replace(info={**state.info, "episode_done": zeros, "episode_metrics": metrics})
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -774,18 +787,21 @@ class EpisodeStatsWrapper(Wrapper):
         metrics = {"sum_reward": previous["sum_reward"] * keep + state.reward,
                    "length": previous["length"] * keep + 1.0}
         metrics.update({k: previous[k] * keep + v for k, v in state.metrics.items()})
+        if self.loss_mask:
+            metrics[gated_loss.MASK_KEY] = state.metrics["gate_open"]
         return state.replace(info={**state.info, "episode_metrics": metrics, "episode_done": state.done})
 
 
 def wrap_for_training(env: Env, episode_length: int = 1000, action_repeat: int = 1,
-                      randomization_fn=None) -> Env:
+                      randomization_fn=None, loss_mask: bool = False) -> Env:
     """brax `wrap_env_fn`: vmap + episode statistics, no AutoResetWrapper (the env ends
-    and resets its own episodes; `episode_length` is EnvConfig.max_agent_steps)."""
+    and resets its own episodes; `episode_length` is EnvConfig.max_agent_steps).
+    loss_mask: the gated loss's mask in the statistics (EpisodeStatsWrapper)."""
     del episode_length, randomization_fn
     if action_repeat != 1:
         raise ValueError(f"action_repeat must be 1 (K ticks per step is EnvConfig.action.ticks_per_step), "
                          f"got {action_repeat}")
-    return EpisodeStatsWrapper(VmapWrapper(env))
+    return EpisodeStatsWrapper(VmapWrapper(env), loss_mask=loss_mask)
 
 
 __all__ = ["FootstepEnv", "EnvSpec", "EnvState", "ForcedDisturbance", "Disturbance", "StepAux", "Transition",

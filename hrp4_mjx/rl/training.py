@@ -24,8 +24,10 @@ so the evaluation rows of the original and the resumed run stay comparable.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -49,6 +51,7 @@ from hrp4_mjx.control.validation import (
     positive,
     validate,
 )
+from hrp4_mjx.rl import gated_loss
 from hrp4_mjx.rl.env_config import APPROACHES, EnvConfig, env_config_from_dict, make_env_config
 
 PRESETS = tuple(APPROACHES)
@@ -94,6 +97,12 @@ class TrainConfig:
     # so it acts on a right-support step as it does, mirrored, on a left-support one. Not the
     # report's; the parameters are the same, so init_from may start it from any agent
     mirror_symmetric: bool = False
+    # the PPO policy loss (surrogate, advantage normalisation, entropy bonus) over only the
+    # agent steps whose action the env applied, where the env closes the gate itself
+    # (act_after_push_window, residual_gate): on a closed step the sampled action changes
+    # nothing, and brax's loss, a mean over all samples, adds its noise. The value loss
+    # stays over every sample. Not the report's; see gated_loss.py
+    policy_loss_on_gated_steps: bool = False
     # a run or agent folder whose newest checkpoint starts this run (a new run only; --resume
     # restores the run's own): hidden layers, value network and observation normaliser
     # copied, the action layer's Gaussian columns copied; a standard agent into a hybrid
@@ -141,6 +150,15 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.init_gate_logit = {self.init_gate_logit!r}: the gate's base "
                              "rate is the action layer's bias: needs a hybrid preset and "
                              "action_layer_bias=True")
+        if self.policy_loss_on_gated_steps:
+            if env_cfg.action.gate:
+                raise ValueError(f"TrainConfig.policy_loss_on_gated_steps = True: preset {self.preset!r} "
+                                 "learns its gate (the gate is the action there); it is for a gate the "
+                                 "env closes itself")
+            if not (env_cfg.action.act_after_push_window > 0 or env_cfg.residual.residual_gate):
+                raise ValueError("TrainConfig.policy_loss_on_gated_steps = True: the env never closes the "
+                                 "action's gate (act_after_push_window = 0, residual_gate = False), so "
+                                 "every step would count: set one of them")
 
     def env_config(self) -> EnvConfig:
         """The preset's EnvConfig with env_overrides (flat keys, routed to their sub-configs)."""
@@ -293,7 +311,8 @@ class _Logger:
         rate = (step - last_step) / max(now - last_t, 1e-9)
         self.last[kind] = (now, step)
         row = {"step": step, "wall_s": now - self.t0, "steps_per_s": rate}
-        row.update({k: float(v) for k, v in metrics.items()})
+        # the gated loss's mask rides in the episode statistics but is a per-step flag
+        row.update({k: float(v) for k, v in metrics.items() if k != f"episode/{gated_loss.MASK_KEY}"})
         (self.train_rows if kind == "train" else self.rows).append(row)
         append_csv_row(self.train_csv_path if kind == "train" else self.csv_path, row)
         if self.tb is not None:
@@ -465,37 +484,40 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
 def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, save_params, init_params=None):
     from hrp4_mjx.rl.env import wrap_for_training
 
-    return ppo.train(
-        environment=env,
-        num_timesteps=remaining,
-        episode_length=env_cfg.max_agent_steps,
-        wrap_env_fn=wrap_for_training,
-        num_envs=cfg.num_envs,
-        num_eval_envs=cfg.num_eval_envs,
-        eval_env=eval_env,
-        batch_size=cfg.batch_size,
-        num_minibatches=cfg.num_minibatches,
-        unroll_length=cfg.unroll_length,
-        num_updates_per_batch=cfg.num_updates_per_batch,
-        learning_rate=cfg.learning_rate,
-        entropy_cost=cfg.entropy_cost,
-        discounting=cfg.discounting,
-        gae_lambda=cfg.gae_lambda,
-        clipping_epsilon=cfg.clipping_epsilon,
-        reward_scaling=cfg.reward_scaling,
-        normalize_observations=cfg.normalize_observations,
-        num_evals=cfg.num_evals,
-        run_evals=cfg.run_evals,
-        seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
-        network_factory=network_factory(env_cfg, cfg.zero_action_layer, cfg.exploration_std_scale,
-                                        cfg.action_layer_bias, cfg.mirror_symmetric),
-        restore_checkpoint_path=restore,
-        restore_params=init_params,  # brax: these override restore_checkpoint_path (never both here)
-        progress_fn=logger,
-        policy_params_fn=save_params,
-        log_training_metrics=cfg.log_training_metrics,
-        training_metrics_steps=cfg.training_metrics_steps,
-    )
+    gated = cfg.policy_loss_on_gated_steps
+    # brax builds its loss inside ppo.train: the patch holds for the whole call
+    with gated_loss.patched_brax_loss() if gated else contextlib.nullcontext():
+        return ppo.train(
+            environment=env,
+            num_timesteps=remaining,
+            episode_length=env_cfg.max_agent_steps,
+            wrap_env_fn=functools.partial(wrap_for_training, loss_mask=gated),
+            num_envs=cfg.num_envs,
+            num_eval_envs=cfg.num_eval_envs,
+            eval_env=eval_env,
+            batch_size=cfg.batch_size,
+            num_minibatches=cfg.num_minibatches,
+            unroll_length=cfg.unroll_length,
+            num_updates_per_batch=cfg.num_updates_per_batch,
+            learning_rate=cfg.learning_rate,
+            entropy_cost=cfg.entropy_cost,
+            discounting=cfg.discounting,
+            gae_lambda=cfg.gae_lambda,
+            clipping_epsilon=cfg.clipping_epsilon,
+            reward_scaling=cfg.reward_scaling,
+            normalize_observations=cfg.normalize_observations,
+            num_evals=cfg.num_evals,
+            run_evals=cfg.run_evals,
+            seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
+            network_factory=network_factory(env_cfg, cfg.zero_action_layer, cfg.exploration_std_scale,
+                                            cfg.action_layer_bias, cfg.mirror_symmetric),
+            restore_checkpoint_path=restore,
+            restore_params=init_params,  # brax: these override restore_checkpoint_path (never both here)
+            progress_fn=logger,
+            policy_params_fn=save_params,
+            log_training_metrics=cfg.log_training_metrics,
+            training_metrics_steps=cfg.training_metrics_steps,
+        )
 
 
 def init_params_from(source_dir: str, cfg: TrainConfig, env_cfg: EnvConfig):
