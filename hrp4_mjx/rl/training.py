@@ -481,6 +481,13 @@ def train(cfg: TrainConfig, run_dir: str, resume: bool = False, progress=True):
     return make_policy, params, summary
 
 
+# TrainConfig fields that brax's ppo.train takes under the same name, as they are
+PPO_TRAIN_FIELDS = ("num_envs", "num_eval_envs", "batch_size", "num_minibatches", "unroll_length",
+                    "num_updates_per_batch", "learning_rate", "entropy_cost", "discounting", "gae_lambda",
+                    "clipping_epsilon", "reward_scaling", "normalize_observations", "num_evals", "run_evals",
+                    "log_training_metrics", "training_metrics_steps")
+
+
 def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, save_params, init_params=None):
     from hrp4_mjx.rl.env import wrap_for_training
 
@@ -492,22 +499,8 @@ def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, sa
             num_timesteps=remaining,
             episode_length=env_cfg.max_agent_steps,
             wrap_env_fn=functools.partial(wrap_for_training, loss_mask=gated),
-            num_envs=cfg.num_envs,
-            num_eval_envs=cfg.num_eval_envs,
             eval_env=eval_env,
-            batch_size=cfg.batch_size,
-            num_minibatches=cfg.num_minibatches,
-            unroll_length=cfg.unroll_length,
-            num_updates_per_batch=cfg.num_updates_per_batch,
-            learning_rate=cfg.learning_rate,
-            entropy_cost=cfg.entropy_cost,
-            discounting=cfg.discounting,
-            gae_lambda=cfg.gae_lambda,
-            clipping_epsilon=cfg.clipping_epsilon,
-            reward_scaling=cfg.reward_scaling,
-            normalize_observations=cfg.normalize_observations,
-            num_evals=cfg.num_evals,
-            run_evals=cfg.run_evals,
+            **{name: getattr(cfg, name) for name in PPO_TRAIN_FIELDS},
             seed=cfg.seed + offset,  # a resumed run does not replay the same randomness
             network_factory=network_factory(env_cfg, cfg.zero_action_layer, cfg.exploration_std_scale,
                                             cfg.action_layer_bias, cfg.mirror_symmetric),
@@ -515,8 +508,6 @@ def _run_ppo(cfg, env, eval_env, env_cfg, remaining, restore, offset, logger, sa
             restore_params=init_params,  # brax: these override restore_checkpoint_path (never both here)
             progress_fn=logger,
             policy_params_fn=save_params,
-            log_training_metrics=cfg.log_training_metrics,
-            training_metrics_steps=cfg.training_metrics_steps,
         )
 
 
