@@ -66,7 +66,7 @@ def test_bool_rules_cover_exactly_the_bool_fields():
     assert v.bool_rules(ControllerConfig) == {"first_swing_left": v.boolean}
     assert set(v.bool_rules(TrainConfig)) == {"normalize_observations", "log_training_metrics",
                                               "zero_action_layer", "action_layer_bias", "run_evals",
-                                              "mirror_symmetric"}
+                                              "mirror_symmetric", "policy_loss_on_gated_steps"}
     with pytest.raises(ValueError, match="TrainConfig.run_evals = 0: must be True or False"):
         TrainConfig(run_evals=0)
     with pytest.raises(ValueError, match="TrainConfig.action_layer_bias = 1: must be True or False"):
