@@ -12,7 +12,8 @@
 #   that label starts from, `--init-from`; ignored when the run is resumed), IN (default
 #   .gpu_in/runs), NUM_ENVS (4096),
 #   PROFILE (a file of key=value lines passed to every training as --set; default
-#   scripts/train_profile_sim3_family.txt), EVAL_SCENARIOS (default none), EVAL_EPISODES (256),
+#   scripts/train_profile_sim3_family.txt; PROFILE_<label> replaces it for that run),
+#   EVAL_SCENARIOS (default none), EVAL_EPISODES (256),
 #   EVAL_NOMINAL (1: the nominal controller is evaluated on the same scenarios beside the
 #   agents, on the same card; default 0), EVAL_PUSH_FORCES (forces, as sweep-push's --forces:
 #   every agent's push ring, EVAL_PUSH_EPISODES (5) episodes per direction and force, 8
@@ -38,11 +39,13 @@ left() { echo $((DEADLINE - ($(date +%s) - T0))); }
 . "$(dirname "$0")/gpu_jobs.sh"
 gpu_jobs_setup "${WORK:-/tmp/work}/chain"
 mkdir -p "$W/runs" "$W/evals"
-SETS=()
-while read -r kv; do
-  case "$kv" in ''|'#'*) continue ;; esac
-  SETS+=(--set "$kv")
-done < "$PROFILE"
+profile_sets() {  # file: its key=value lines as --set items, in SETS
+  SETS=()
+  while read -r kv; do
+    case "$kv" in ''|'#'*) continue ;; esac
+    SETS+=(--set "$kv")
+  done < "$1"
+}
 # hard cap: a run stops at the last checkpoint before its budget (an interval longer than
 # the one before it may still carry it past), so 60 s over it is a margin, not a stop
 LIMIT=$((BUDGET + 60))
@@ -50,6 +53,8 @@ RUNS=()
 for item in $PRESETS; do
   name=${item%%=*}; preset=${item#*=}  # "label=preset", or a preset that is its own label
   RUNS+=("$name")
+  profile_var="PROFILE_$name"  # PROFILE_<label>: this run's own profile instead of $PROFILE
+  profile_sets "${!profile_var:-$PROFILE}"
   EXTRA=()  # RUN_SETS_<label>: "key=value ..." for this run only, after the profile's
   extra_var="RUN_SETS_$name"
   for kv in ${!extra_var:-}; do EXTRA+=(--set "$kv"); done

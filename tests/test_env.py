@@ -508,6 +508,46 @@ def test_flat_pushes_by_direction_and_on_the_torso():
         make_env_config(flat_push_body="torso")
 
 
+def test_flat_push_once_and_from_step():
+    """flat_push_once: a flat episode that has had a push starts no other; flat_push_from_step:
+    none starts before that agent step; neither touches a sloped floor's pushes. In the env
+    both read the episode's own count: at rate 1, pushed exactly once, at agent step 2."""
+    from hrp4_mjx.control import plan as plan_lib
+    from hrp4_mjx.rl.env import make_env_spec, quiet_disturbance, sample_push
+
+    flat_range = dict(flat_push_force_min=50.0, flat_push_force_max=50.0)
+    cfg = make_env_config("approach3", eval_plan="straight", push_probability=1.0, flat_push_probability=1.0,
+                          curriculum=False, fixed_slope_x=0.0, fixed_slope_y=0.0, **flat_range,
+                          flat_push_once=True, flat_push_from_step=2)
+    spec = make_env_spec(cfg)
+    timing = plan_lib.step_timing(spec.init_walker.controller.plan, spec.init_walker.controller.tick)
+    key = jax.random.PRNGKey(5)
+
+    def started(slope, pushed_before, agent_step):
+        dist = sample_push(spec, quiet_disturbance(jnp.asarray(slope, jnp.float32)), key, timing, 30,
+                           pushed_before=pushed_before, agent_step=agent_step)
+        return int(dist.push_ticks_left) == 1
+
+    assert started([0.0, 0.0], False, 2) and started([0.0, 0.0], False, 7)
+    assert not started([0.0, 0.0], True, 7)  # once
+    assert not started([0.0, 0.0], False, 1)  # not before step 2
+    assert started([0.05, 0.0], True, 0)  # a sloped floor's pushes as before
+    env = FootstepEnv(cfg)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(0))
+    pushes = []
+    for _ in range(6):
+        state = step(state, jnp.zeros(3))
+        pushes.append(float(state.metrics["pushes"]))
+    assert pushes == [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match=r"flat_push_once = True: shapes the flat episodes' own pushes"):
+        make_env_config(flat_push_once=True)
+    with pytest.raises(ValueError, match=r"flat_push_from_step = 3: shapes the flat episodes' own pushes"):
+        make_env_config(flat_push_from_step=3)
+    with pytest.raises(ValueError, match=r"flat_push_from_step = -1: must be an int >= 0"):
+        make_env_config(**flat_range, flat_push_from_step=-1)
+
+
 def test_step_timing_action_layout_decoding_and_bound():
     """The timing entry sits after xi and before the gate; it is clipped to [-1, 1]; a
     bound that would leave a swing no tick is refused, naming the value."""

@@ -36,8 +36,9 @@ def test_field_names_are_unique_across_sub_configs():
     # the flat EnvConfig's fields, all kept (70 + step_timing_bound, slope_box, flat_fraction,
     # gate_open_cost, flat_push_force_min/max, flat_push_probability, gate_open_cost_slope,
     # slope_box_mirrored, timing_change_cost, floor_tilt_obs, flat_push_direction_extra,
-    # flat_push_body, gate_open_cost_after_push, gate_push_window, act_after_push_window)
-    assert len(names) == 86
+    # flat_push_body, gate_open_cost_after_push, gate_push_window, act_after_push_window,
+    # flat_push_once, flat_push_from_step)
+    assert len(names) == 88
 
 
 def test_layout_of_the_sub_configs():

@@ -63,15 +63,19 @@ def _python3_recorder(tmp_path):
 def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
     """gpu_train_chain.sh with `python3` replaced by a recorder: a run folder under IN is
     resumed, another run starts from INIT_FROM, each gets its own RUN_SETS after the
-    profile's, and every agent is evaluated on EVAL_SCENARIOS and on the push ring."""
+    profile's (its own PROFILE_<label> in place of PROFILE), and every agent is evaluated
+    on EVAL_SCENARIOS and on the push ring."""
     bin_dir, log = _python3_recorder(tmp_path)
     (tmp_path / "in" / "h5" / "checkpoints").mkdir(parents=True)
     profile = tmp_path / "profile.txt"
     profile.write_text("# a comment\nflat_fraction=0.25\n\nlearning_rate=3e-4\n")
+    own_profile = tmp_path / "own_profile.txt"
+    own_profile.write_text("flat_push_once=True\n")
     env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "WORK": str(tmp_path / "work"),
            "OUT": str(tmp_path / "out"), "IN": str(tmp_path / "in"), "PROFILE": str(profile),
            "PRESETS": "h5=hybrid a3=approach3", "NUM_ENVS": "64",
            "RUN_SETS_h5": "gate_open_cost=5.0", "INIT_FROM_a3": "agents/approach3",
+           "PROFILE_a3": str(own_profile),
            "EVAL_SCENARIOS": "sim1 sim3_hard", "EVAL_PUSH_FORCES": "300", "EVAL_PUSH_EPISODES": "14",
            "EVAL_PUSH_PHASES": "14"}
     out = subprocess.run(["bash", os.path.join(REPO, "scripts", "gpu_train_chain.sh"), "5", "600"],
@@ -86,6 +90,8 @@ def test_train_chain_resumes_starts_and_evaluates_each_run(tmp_path):
     # the profile's settings come first, the run's own after them (the later --set wins)
     assert "--set flat_fraction=0.25 --set learning_rate=3e-4 --set gate_open_cost=5.0" in h5
     assert "gate_open_cost" not in a3 and "--num-envs 64" in a3 and "--set max_train_s=5" in a3
+    # PROFILE_<label> replaces the shared profile for that run only
+    assert "--set flat_push_once=True" in a3 and "flat_fraction" not in a3 and "flat_push_once" not in h5
     evals = sorted(c for c in calls if c.startswith("-m eval"))
     assert len(evals) == 6, evals
     for name in ("h5", "a3"):

@@ -336,13 +336,15 @@ def direction_extra_force(cfg: EnvConfig, relative_angle) -> jax.Array:
 
 
 def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTiming, level,
-                heading=0.0) -> Disturbance:
+                heading=0.0, pushed_before=False, agent_step=0) -> Disturbance:
     """Start a push with push_probability if none is active (body: torso, base, or the
     swing foot, the latter only in single support); force horizontal, random direction,
     magnitude from the level's range (a flat floor's own range and rate where
     flat_push_* are set, its own body with flat_push_body, and its magnitude raised by
     flat_push_direction_extra at the push's direction relative to `heading`, the support
-    footstep's yaw, rad); a finished push's force is cleared."""
+    footstep's yaw, rad); a finished push's force is cleared. On a flat floor
+    flat_push_once starts none where `pushed_before` (the episode has had a push), and
+    flat_push_from_step none before that `agent_step` (agent steps done this episode)."""
     cfg, dc, bodies = spec.cfg, spec.cfg.disturbance, spec.push_bodies
     k_p, k_body, k_mag, k_dir, k_off, k_offdir = jax.random.split(key, 6)
     flat = flat_floor(dist.slope)
@@ -352,6 +354,10 @@ def sample_push(spec: EnvSpec, dist: Disturbance, key, timing: plan_lib.StepTimi
         probability = jnp.where(flat, dc.flat_push_probability, probability)
     start = (jax.random.uniform(k_p) < probability) & (dist.push_ticks_left <= 0)
     start = start & (hi > 0)
+    if dc.flat_push_once:
+        start = start & ~(flat & jnp.asarray(pushed_before))
+    if dc.flat_push_from_step > 0:
+        start = start & ~(flat & (jnp.asarray(agent_step) < dc.flat_push_from_step))
     choices = jnp.where(timing.single_support, 3, 2)  # swing foot only in single support
     pick = jnp.minimum(jnp.floor(jax.random.uniform(k_body) * choices).astype(jnp.int32), choices - 1)
     if dc.flat_push_body == "torso":
@@ -581,7 +587,8 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
                                              state.disturbance.slope)
     dist = force_push(cfg, state.disturbance, forced)
     heading = walker.controller.plan.pose[timing.index, 2]  # the support footstep's yaw
-    dist = sample_push(spec, dist, k_push, timing, state.curriculum.level, heading)
+    dist = sample_push(spec, dist, k_push, timing, state.curriculum.level, heading,
+                       pushed_before=state.steps_since_push < PUSH_FREE, agent_step=state.agent_steps)
     # a push (random or forced) starts when its full duration is loaded
     push_onset = dist.push_ticks_left == cfg.disturbance.push_ticks
     push_force = dist.push_force

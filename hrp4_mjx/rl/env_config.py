@@ -268,6 +268,13 @@ class DisturbanceConfig:
     # the swing foot, as every other push; "torso": the torso only, the body the push
     # polygon pushes
     flat_push_body: str = "any"
+    # not the report's: the push polygon's episodes get one push, after the gait has settled
+    # (agent steps 40-44), while flat_push_probability alone may push a flat episode several
+    # times from its first step, so that its failures mix several pushes' effects. True: a
+    # flat episode is pushed at most once. flat_push_from_step: no flat push starts before
+    # that agent step of the episode (0: from the first)
+    flat_push_once: bool = False
+    flat_push_from_step: int = 0
 
     def __post_init__(self):
         validate(self, _DISTURBANCE_RULES)
@@ -285,9 +292,14 @@ class DisturbanceConfig:
             toward = ", ".join(f"{d:g}" for d in PUSH_DIRECTIONS_DEG)
             fail(self, "flat_push_direction_extra",
                  f"must be () or a tuple of 8 finite forces >= 0, N, toward {toward} deg")
-        if (extra != () or self.flat_push_body != "any") and self.flat_push_force_min is None:
-            name = "flat_push_direction_extra" if extra != () else "flat_push_body"
-            fail(self, name, "shapes the flat episodes' own pushes: set flat_push_force_min/max too")
+        if self.flat_push_force_min is None:
+            shaping = {"flat_push_direction_extra": extra != (),
+                       "flat_push_body": self.flat_push_body != "any",
+                       "flat_push_once": self.flat_push_once,
+                       "flat_push_from_step": self.flat_push_from_step != 0}
+            for name, set_here in shaping.items():
+                if set_here:
+                    fail(self, name, "shapes the flat episodes' own pushes: set flat_push_force_min/max too")
         box = self.slope_box
         if box != ():
             angles = isinstance(box, tuple) and len(box) == 4 and all(
@@ -308,6 +320,7 @@ _DISTURBANCE_RULES = {
     "flat_fraction": unit_interval,
     "flat_push_probability": optional(unit_interval, "= push_probability"),
     "flat_push_body": one_of(FLAT_PUSH_BODIES),
+    "flat_push_from_step": int_at_least(0),
     **{name: optional(non_negative, "= " + name.replace("flat_", ""))
        for name in ("flat_push_force_min", "flat_push_force_max")},
     **{name: non_negative for name in ("push_force_min", "push_force_max", "push_offset_min",
