@@ -9,10 +9,11 @@ seed: the same reset keys). A policy's own action and observation settings repla
 so an agent trained without `act_after_push_window` acts on every step here as well.
 
 Usage: python scripts/training_outcomes.py RUN POLICY... --out OUT.json [--episodes 256]
-       [--seed 0] [--set KEY=VALUE ...]
+       [--seed 0] [--set KEY=VALUE ...] [--sampled STD_SCALE]
   POLICY: "nominal" (the zero action: the plain IS-MPC) or a run, agent or checkpoint
   folder (its deterministic policy). --set changes RUN's env config as `python -m train
-  --set` would (a profile's variant, measured before training on it).
+  --set` would (a profile's variant, measured before training on it). --sampled S walks
+  each policy's samples at exploration std scale S instead, the episodes PPO itself sees.
   e.g. python scripts/training_outcomes.py runs/a3w nominal runs/a3w \\
        runs/a3w/checkpoints/000000000000 --out out.json
 """
@@ -63,7 +64,8 @@ def outcome_table(res: dict) -> dict:
     return table
 
 
-def policy_row(run_cfg, policy: str, episodes: int, seed: int) -> dict:
+def policy_row(run_cfg, policy: str, episodes: int, seed: int,
+               sampled_std_scale: float | None = None) -> dict:
     if policy == "nominal":
         cfg = run_cfg
         agent = evaluate.nominal_agent()  # not called: the zero action is passed open loop
@@ -72,12 +74,15 @@ def policy_row(run_cfg, policy: str, episodes: int, seed: int) -> dict:
                                     actions=np.zeros((episodes, 1, size), np.float32))
         name = "nominal"
     else:
-        agent = evaluate.load_agent(policy, deterministic=True)
+        sampled = sampled_std_scale is not None
+        agent = evaluate.load_agent(policy, deterministic=not sampled,
+                                    exploration_std_scale=sampled_std_scale)
         cfg = dataclasses.replace(run_cfg, action=agent.env_cfg.action,
                                   observation=agent.env_cfg.observation)
         res = evaluate.run_episodes(cfg, agent, episodes, seed=seed, record=0)
         name = agent.name
     return {"policy": name, "folder": policy,
+            "sampled_std_scale": None if policy == "nominal" else sampled_std_scale,
             "act_after_push_window": cfg.action.act_after_push_window,
             "outcomes": outcome_table(res), "wall_s": res["wall_s"]}
 
@@ -100,17 +105,22 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="EnvConfig keys over the run's (a profile's variant), as python -m train --set")
+    parser.add_argument("--sampled", type=float, default=None, metavar="STD_SCALE",
+                        help="walk each policy's samples at this exploration std scale (what PPO's own "
+                             "episodes see), not its deterministic mode; nominal stays the zero action")
     parser.add_argument("--out", required=True, help="a .json file")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    if args.sampled is not None and not args.sampled > 0:
+        parser.error(f"--sampled must be > 0, got {args.sampled}")
     for p in args.policies:
         if p != "nominal" and not os.path.isdir(p):
             parser.error(f"POLICY {p!r}: not 'nominal' and not a folder")
     run_cfg = with_overrides(evaluate.load_agent(args.run).env_cfg, args.set)  # the training env
     rows = []
     for p in args.policies:
-        rows.append(policy_row(run_cfg, p, args.episodes, args.seed))
+        rows.append(policy_row(run_cfg, p, args.episodes, args.seed, args.sampled))
         o = rows[-1]["outcomes"]
         print(f"{rows[-1]['policy']}: flat {o['flat']['successes']}/{o['flat']['episodes']}, "
               f"sloped {o['sloped']['successes']}/{o['sloped']['episodes']} "

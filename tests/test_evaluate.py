@@ -337,3 +337,26 @@ def test_slope_sweep_on_a_tiny_grid_yields_a_polygon(tmp_path):
     assert os.path.getsize(path) > 10_000
     with pytest.raises(ValueError, match="angles"):
         evaluate.sweep_slope(agent, [], 1)
+
+
+def test_load_agent_samples_at_another_exploration_std_scale():
+    """exploration_std_scale replaces the run's own in the sampled policy's Gaussian: its
+    std scales by new / saved and its mean is unchanged; the default keeps the run's; a bad
+    value is refused by name."""
+    from hrp4_mjx.rl import training
+    from hrp4_mjx.rl.env import FootstepEnv
+
+    src = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "agents",
+                       "approach3_timing_push")  # trained at exploration_std_scale 0.5
+    env_cfg, own, params, _ = training.load_networks(src)
+    _, other, _, _ = training.load_networks(src, exploration_std_scale=0.2)
+    obs = jnp.linspace(-1.0, 1.0, FootstepEnv.sizes_only(env_cfg)["observation_size"])[None]
+    logits = own.policy_network.apply(params[0], params[1], obs)
+    d_own = own.parametric_action_distribution.create_dist(logits)
+    d_other = other.parametric_action_distribution.create_dist(logits)
+    np.testing.assert_allclose(np.asarray(d_other.scale), np.asarray(d_own.scale) * 0.2 / 0.5, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(d_other.loc), np.asarray(d_own.loc))
+    assert evaluate.load_agent(src, deterministic=False, exploration_std_scale=0.2).name.startswith(
+        "approach3_timing_push@")
+    with pytest.raises(ValueError, match=r"exploration_std_scale = 0: must be a number > 0"):
+        training.load_networks(src, exploration_std_scale=0)

@@ -247,6 +247,15 @@ def test_training_outcomes_overrides_win_and_a_bad_key_is_named():
         mod.with_overrides(cfg, ["flat_fraction=2"])
 
 
+def test_training_outcomes_refuses_a_bad_sampled_scale(capsys):
+    """--sampled S walks the policies' samples at std scale S: S must be > 0, refused by
+    name before anything is loaded."""
+    mod = _script_module("training_outcomes")
+    with pytest.raises(SystemExit):
+        mod.main(["agents/approach3", "nominal", "--sampled", "0", "--out", "unused.json"])
+    assert "--sampled must be > 0, got 0.0" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("profile", sorted(glob.glob(os.path.join(REPO, "scripts", "train_profile_*.txt"))),
                          ids=os.path.basename)
 def test_training_profile_builds_its_configs(profile):

@@ -81,14 +81,15 @@ def nominal_agent(approach: str = "approach3") -> Agent:
     return Agent(name="nominal", env_cfg=env_cfg, act=act, nominal=True)
 
 
-def load_agent(run_dir: str, deterministic: bool = True) -> Agent:
+def load_agent(run_dir: str, deterministic: bool = True, exploration_std_scale: float | None = None) -> Agent:
     """A trained agent from a run folder (newest checkpoint) or one of its checkpoint
-    folders (RUN/checkpoints/<step>), named "<run folder's name>@<step>"."""
+    folders (RUN/checkpoints/<step>), named "<run folder's name>@<step>";
+    exploration_std_scale replaces the run's for sampled actions (deterministic=False)."""
     from brax.training.agents.ppo import networks as ppo_networks
 
     from hrp4_mjx.rl import training
 
-    env_cfg, networks, params, step = training.load_networks(run_dir)
+    env_cfg, networks, params, step = training.load_networks(run_dir, exploration_std_scale)
     policy = ppo_networks.make_inference_fn(networks)(params, deterministic=deterministic)
 
     def act(obs, key):

@@ -729,9 +729,11 @@ def save_checkpoint(root: str, step: int, params) -> str:
     return path
 
 
-def load_networks(run_dir: str):
+def load_networks(run_dir: str, exploration_std_scale: float | None = None):
     """(env_cfg, networks, params, step) from a run's newest checkpoint, or from the
     checkpoint folder run_dir names (RUN/checkpoints/<step>; resolve_checkpoint).
+    exploration_std_scale: the sampled policy's std scale in place of the run's own
+    (None: the run's), e.g. to measure what the noise of another scale costs.
 
     brax 0.14.2's `checkpoint.load_policy` fails for stock configs, so the networks are
     rebuilt from the run's config.json (its env config nested, or flat as run folders
@@ -749,6 +751,10 @@ def load_networks(run_dir: str):
         lambda x, y: x)
     # the std scale matters to sampled actions only; run folders before it had 1
     std_scale = saved["train"].get("exploration_std_scale", 1.0)
+    if exploration_std_scale is not None:
+        if not (isinstance(exploration_std_scale, (int, float)) and exploration_std_scale > 0):
+            raise ValueError(f"exploration_std_scale = {exploration_std_scale!r}: must be a number > 0")
+        std_scale = float(exploration_std_scale)
     networks = network_factory(env_cfg, exploration_std_scale=std_scale,
                                action_layer_bias=saved["train"].get("action_layer_bias", False),
                                mirror_symmetric=saved["train"].get("mirror_symmetric", False))(
