@@ -358,5 +358,5 @@ def test_load_agent_samples_at_another_exploration_std_scale():
     np.testing.assert_array_equal(np.asarray(d_other.loc), np.asarray(d_own.loc))
     assert evaluate.load_agent(src, deterministic=False, exploration_std_scale=0.2).name.startswith(
         "approach3_timing_push@")
-    with pytest.raises(ValueError, match=r"exploration_std_scale = 0: must be a number > 0"):
+    with pytest.raises(ValueError, match=r"exploration_std_scale = 0: must be a finite number > 0"):
         training.load_networks(src, exploration_std_scale=0)

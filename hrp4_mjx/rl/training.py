@@ -752,8 +752,9 @@ def load_networks(run_dir: str, exploration_std_scale: float | None = None):
     # the std scale matters to sampled actions only; run folders before it had 1
     std_scale = saved["train"].get("exploration_std_scale", 1.0)
     if exploration_std_scale is not None:
-        if not (isinstance(exploration_std_scale, (int, float)) and exploration_std_scale > 0):
-            raise ValueError(f"exploration_std_scale = {exploration_std_scale!r}: must be a number > 0")
+        reason = positive(exploration_std_scale)  # the rule TrainConfig's own scale obeys
+        if reason:
+            raise ValueError(f"exploration_std_scale = {exploration_std_scale!r}: {reason}")
         std_scale = float(exploration_std_scale)
     networks = network_factory(env_cfg, exploration_std_scale=std_scale,
                                action_layer_bias=saved["train"].get("action_layer_bias", False),
