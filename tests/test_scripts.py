@@ -371,3 +371,38 @@ def test_gate_forced_push_forces_the_gate_and_refuses_a_policy_without_one(tmp_p
     assert script.main(["--checkpoint", os.path.join(REPO, "agents", "approach3"), "--gate", "open",
                         "--out", str(tmp_path / "a3")]) == 2
     assert "has no gate" in capsys.readouterr().err
+
+
+def test_post_push_actions_by_hand():
+    """scripts/post_push_actions.py's comparison on made-up sequences: 2 directions x 2
+    episodes, pushes at agent steps 1 and 2, the 2 steps after each compared."""
+    mod = _script_module("post_push_actions")
+    agent = np.zeros((4, 6, 4), np.float32)
+    oracle = np.zeros((4, 6, 4), np.float32)
+    push = np.array([1, 2, 1, 2])
+    # episode 0: the rescue saturates dx (+1) on both steps after the push, the agent +0.5
+    oracle[0, 2:4, 0] = 1.0
+    agent[0, 2:4, 0] = 0.5
+    # episode 1: the rescue moves dy -0.4 on steps 3-4, the agent +0.2 (the other sign)
+    oracle[1, 3:5, 1] = -0.4
+    agent[1, 3:5, 1] = 0.2
+    # the step before the window and the step after it must not count
+    agent[0, 1, 0] = agent[0, 4, 0] = 9.0
+    out = mod.compare(agent, oracle, push, np.array([0, 0, 90, 90]),
+                      agent_success=np.array([False, True, False, False]),
+                      oracle_success=np.array([True, True, False, True]), steps=2)
+    assert (out["agent_successes"], out["oracle_successes"], out["missed_rescues"]) == (1, 3, 2)
+    r0 = out["by_direction"]["0"]
+    assert (r0["agent_successes"], r0["oracle_successes"], r0["missed_rescues"]) == (1, 2, 1)
+    missed = r0["missed"]  # episode 0 only: 2 steps
+    assert missed["dx"]["agent_mean"] == pytest.approx(0.5)
+    assert missed["dx"]["oracle_saturated"] == 1.0 and missed["dx"]["agent_saturated"] == 0.0
+    assert missed["dx"]["same_sign"] == 1.0 and missed["dy"]["same_sign"] is None
+    every = r0["all"]  # episodes 0 and 1: 4 entries each
+    assert every["dx"]["oracle_saturated"] == 0.5
+    assert every["dy"]["oracle_mean"] == pytest.approx(-0.2) and every["dy"]["same_sign"] == 0.0
+    assert out["by_direction"]["90"]["missed_rescues"] == 1
+    with pytest.raises(ValueError, match="fewer than 5 steps"):
+        mod.compare(agent, oracle, push, np.zeros(4), np.zeros(4), np.zeros(4), steps=5)
+    with pytest.raises(ValueError, match="steps must be >= 1"):
+        mod.compare(agent, oracle, push, np.zeros(4), np.zeros(4), np.zeros(4), steps=0)
