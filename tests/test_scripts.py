@@ -307,6 +307,17 @@ def test_window_agent_script_sets_the_window_and_keeps_the_parameters(tmp_path):
         script.window_agent(src, out, 5)
     with pytest.raises(SystemExit, match="not a run or agent folder"):
         script.window_agent(str(tmp_path), str(tmp_path / "none"), 5)
+    # a wider bound: the same parameters, the bound replaced, the source's recorded
+    wide = script.window_agent(src, str(tmp_path / "w20_b004"), 20, 0.04)
+    wide_cfg, _, wide_params, _ = load_networks(wide)
+    assert wide_cfg.action.action_bound == 0.04 and wide_cfg.action.act_after_push_window == 20
+    with open(os.path.join(wide, "config.json")) as f:
+        assert json.load(f)["action_bound_from"] == src_cfg.action.action_bound == 0.02
+    for a, b in zip(jax.tree_util.tree_leaves(wide_params), jax.tree_util.tree_leaves(src_params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(SystemExit, match="window 20, bound -0.01: .*action_bound = -0.01"):
+        script.window_agent(src, str(tmp_path / "bad_bound"), 20, -0.01)
+    assert not (tmp_path / "bad_bound").exists()
 
 
 def test_mirror_agent_script_switches_the_mirror_on_when_loaded(tmp_path):
