@@ -313,7 +313,8 @@ def test_window_agent_script_sets_the_window_and_keeps_the_parameters(tmp_path):
     assert wide_cfg.action.action_bound == 0.04 and wide_cfg.action.act_after_push_window == 20
     with open(os.path.join(wide, "config.json")) as f:
         assert json.load(f)["action_bound_from"] == src_cfg.action.action_bound == 0.02
-    for a, b in zip(jax.tree_util.tree_leaves(wide_params), jax.tree_util.tree_leaves(src_params), strict=True):
+    leaves = jax.tree_util.tree_leaves
+    for a, b in zip(leaves(wide_params), leaves(src_params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(SystemExit, match="window 20, bound -0.01: .*action_bound = -0.01"):
         script.window_agent(src, str(tmp_path / "bad_bound"), 20, -0.01)
