@@ -28,19 +28,25 @@ import json
 
 import numpy as np
 
-ENTRIES = ("dx", "dy", "dyaw", "timing")
 SATURATED = 0.99
 
 
-def entry_stats(agent_a: np.ndarray, oracle_a: np.ndarray) -> dict:
+def shared_entries(agent_layout: dict[str, int], oracle_layout: dict[str, int]) -> dict[str, tuple[int, int]]:
+    """The action entries both have, by name (as hrp4_mjx.rl.env.action_layout gives them),
+    in the agent's order: name -> (the agent's index, the search's index). A hybrid's gate
+    or a learned xi the search lacks is left out rather than set beside another entry."""
+    return {name: (i, oracle_layout[name]) for name, i in sorted(agent_layout.items(), key=lambda kv: kv[1])
+            if name in oracle_layout}
+
+
+def entry_stats(agent_a: np.ndarray, oracle_a: np.ndarray, names) -> dict:
     """agent_a, oracle_a (N, K, D): the two's actions on the same K agent steps of N
-    episodes. Per entry: both means, both saturated shares and the shared-sign share (of
-    the entries where the rescue's is non-zero)."""
+    episodes, entry d of both named names[d]. Per entry: both means, both saturated shares
+    and the shared-sign share (of the entries where the rescue's is non-zero)."""
     out = {}
-    for d in range(agent_a.shape[-1]):
+    for d, name in enumerate(names):
         a, o = agent_a[..., d].ravel(), oracle_a[..., d].ravel()
         moved = o != 0
-        name = ENTRIES[d] if d < len(ENTRIES) else f"entry{d}"
         out[name] = {
             "agent_mean": float(a.mean()) if a.size else None,
             "oracle_mean": float(o.mean()) if o.size else None,
@@ -53,22 +59,26 @@ def entry_stats(agent_a: np.ndarray, oracle_a: np.ndarray) -> dict:
 
 def compare(agent_actions: np.ndarray, oracle_actions: np.ndarray, push_step: np.ndarray,
             direction: np.ndarray, agent_success: np.ndarray, oracle_success: np.ndarray,
-            steps: int) -> dict:
-    """agent_actions (E, T, D), oracle_actions (E, T', D): each episode's actions (zeros
+            steps: int, entries: dict[str, tuple[int, int]]) -> dict:
+    """agent_actions (E, T, D), oracle_actions (E, T', D'): each episode's actions (zeros
     after it ended); push_step (E,): the agent step each push acted in; direction (E,)
-    degrees. The STEPS agent steps from the one after each push, per direction: over the
-    search's rescues the agent missed and over every episode."""
+    degrees; entries: name -> (agent index, search index), as shared_entries gives. The
+    STEPS agent steps from the one after each push, per direction: over the search's
+    rescues the agent missed and over every episode."""
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
+    if not entries:
+        raise ValueError("the agent's and the search's actions share no entry")
     e = len(push_step)
-    d = min(agent_actions.shape[-1], oracle_actions.shape[-1])
+    names = list(entries)
+    agent_cols, oracle_cols = [entries[n][0] for n in names], [entries[n][1] for n in names]
     horizon = min(agent_actions.shape[1], oracle_actions.shape[1])
     rows = np.asarray(push_step)[:, None] + 1 + np.arange(steps)[None, :]  # (E, K)
     if rows.max() >= horizon:
         raise ValueError(f"a push at agent step {int(np.max(push_step))} leaves fewer than {steps} "
                          f"steps in the {horizon}-step sequences")
     idx = np.arange(e)[:, None]
-    a, o = agent_actions[idx, rows, :d], oracle_actions[idx, rows, :d]
+    a, o = agent_actions[idx, rows][..., agent_cols], oracle_actions[idx, rows][..., oracle_cols]
     agent_success, oracle_success = np.asarray(agent_success, bool), np.asarray(oracle_success, bool)
     missed = oracle_success & ~agent_success
     out = {"steps_after_push": steps, "episodes": e, "agent_successes": int(agent_success.sum()),
@@ -79,7 +89,7 @@ def compare(agent_actions: np.ndarray, oracle_actions: np.ndarray, push_step: np
         out["by_direction"][f"{deg:g}"] = {
             "episodes": int(m.sum()), "agent_successes": int((agent_success & m).sum()),
             "oracle_successes": int((oracle_success & m).sum()), "missed_rescues": int((missed & m).sum()),
-            "all": entry_stats(a[m], o[m]), "missed": entry_stats(a[m & missed], o[m & missed]),
+            "all": entry_stats(a[m], o[m], names), "missed": entry_stats(a[m & missed], o[m & missed], names),
         }
     return out
 
@@ -98,6 +108,8 @@ def main(argv=None) -> None:
     if args.steps < 1:
         p.error(f"--steps must be >= 1, got {args.steps}")
     from hrp4_mjx.harness import evaluate  # jax and the simulator only once the flags are checked
+    from hrp4_mjx.rl.env import action_layout
+    from hrp4_mjx.rl.env_config import env_config_from_dict
 
     forces = [float(f) for f in args.forces.split(",")]
     grid = evaluate.push_sweep_grid(forces, args.episodes or args.phases, args.directions,
@@ -106,13 +118,17 @@ def main(argv=None) -> None:
     if best["actions"].shape[0] != grid.episodes:
         p.error(f"{args.oracle_dir} holds {best['actions'].shape[0]} episodes, the grid of --forces "
                 f"{args.forces} --phases {args.phases} --directions {args.directions} {grid.episodes}")
+    with open(f"{args.oracle_dir}/oracle.json") as f:
+        oracle_action = json.load(f)["action"]  # the search's action config: its entries' names
     agent = evaluate.load_agent(args.agent)
     cfg = evaluate.sweep_env_config(agent, "straight")
+    search_cfg = env_config_from_dict({"action": oracle_action})
+    entries = shared_entries(action_layout(cfg), action_layout(search_cfg))
     res = evaluate.run_episodes(cfg, agent, grid.episodes, record=grid.episodes, forced_push=grid.forced_push)
     actions = np.where(res["trace"]["live"][..., None], res["trace"]["action"], 0.0)
     direction = np.repeat([round(np.degrees(a)) for a, _ in grid.points], grid.episodes_per_point)
     out = compare(actions, best["actions"], np.asarray(grid.forced_push.step), direction,
-                  res["success"] > 0, best["oracle_success"], args.steps)
+                  res["success"] > 0, best["oracle_success"], args.steps, entries)
     out.update(agent=args.agent, oracle_dir=args.oracle_dir, forces=forces, phases=args.phases,
                per_episode=[{"direction_deg": int(direction[i]), "push_step": int(grid.forced_push.step[i]),
                              "force_n": float(np.linalg.norm(grid.forced_push.force[i])),

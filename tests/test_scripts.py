@@ -400,9 +400,11 @@ def test_post_push_actions_by_hand():
     agent[1, 3:5, 1] = 0.2
     # the step before the window and the step after it must not count
     agent[0, 1, 0] = agent[0, 4, 0] = 9.0
+    timing = {"dx": 0, "dy": 1, "dtheta": 2, "timing": 3}
+    entries = mod.shared_entries(timing, timing)
     out = mod.compare(agent, oracle, push, np.array([0, 0, 90, 90]),
                       agent_success=np.array([False, True, False, False]),
-                      oracle_success=np.array([True, True, False, True]), steps=2)
+                      oracle_success=np.array([True, True, False, True]), steps=2, entries=entries)
     assert (out["agent_successes"], out["oracle_successes"], out["missed_rescues"]) == (1, 3, 2)
     r0 = out["by_direction"]["0"]
     assert (r0["agent_successes"], r0["oracle_successes"], r0["missed_rescues"]) == (1, 2, 1)
@@ -414,7 +416,23 @@ def test_post_push_actions_by_hand():
     assert every["dx"]["oracle_saturated"] == 0.5
     assert every["dy"]["oracle_mean"] == pytest.approx(-0.2) and every["dy"]["same_sign"] == 0.0
     assert out["by_direction"]["90"]["missed_rescues"] == 1
+    assert list(missed) == ["dx", "dy", "dtheta", "timing"]
+    # a learned-xi agent beside a timing search: entry 3 is xi there and timing here, so
+    # only the displacement is compared; a hybrid's gate (last) is left out the same way
+    xi_gate = {"dx": 0, "dy": 1, "dtheta": 2, "xi": 3, "gate": 4}
+    assert mod.shared_entries(xi_gate, timing) == {"dx": (0, 0), "dy": (1, 1), "dtheta": (2, 2)}
+    hybrid_timing = {"dx": 0, "dy": 1, "dtheta": 2, "timing": 3, "gate": 4}
+    assert mod.shared_entries(hybrid_timing, timing)["timing"] == (3, 3)
+    # the agent's timing in column 4 (after a learned xi) is read from there, not column 3
+    agent5 = np.concatenate([np.full((4, 6, 1), 7.0, np.float32), agent], axis=-1)[..., [1, 2, 3, 0, 4]]
+    xi_timing = {"dx": 0, "dy": 1, "dtheta": 2, "xi": 3, "timing": 4}
+    shifted = mod.compare(agent5, oracle, push, np.array([0, 0, 90, 90]),
+                          np.array([False, True, False, False]), np.array([True, True, False, True]),
+                          steps=2, entries=mod.shared_entries(xi_timing, timing))
+    assert shifted["by_direction"]["0"] == out["by_direction"]["0"]
     with pytest.raises(ValueError, match="fewer than 5 steps"):
-        mod.compare(agent, oracle, push, np.zeros(4), np.zeros(4), np.zeros(4), steps=5)
+        mod.compare(agent, oracle, push, np.zeros(4), np.zeros(4), np.zeros(4), steps=5, entries=entries)
     with pytest.raises(ValueError, match="steps must be >= 1"):
-        mod.compare(agent, oracle, push, np.zeros(4), np.zeros(4), np.zeros(4), steps=0)
+        mod.compare(agent, oracle, push, np.zeros(4), np.zeros(4), np.zeros(4), steps=0, entries=entries)
+    with pytest.raises(ValueError, match="share no entry"):
+        mod.compare(agent, oracle, push, np.zeros(4), np.zeros(4), np.zeros(4), steps=2, entries={})
