@@ -207,20 +207,42 @@ def _log(s):
 def _residual_overrides(args) -> dict:
     """EnvConfig overrides of the residual gate's flags (scenario, render); the error comes
     before anything is run or written."""
-    if args.residual_threshold is None:
+    given = {"--residual-threshold": args.residual_threshold, "--residual-kind": args.residual_kind,
+             "--residual-hold": args.residual_hold}
+    given = {flag: value for flag, value in given.items() if value is not None}
+    if not given:
         return {}
     if not args.residual_gate:
-        raise ValueError(f"--residual-threshold {args.residual_threshold} only acts with --residual-gate")
-    return {"residual_threshold": args.residual_threshold}
+        flag, value = next(iter(given.items()))
+        raise ValueError(f"{flag} {value} only acts with --residual-gate")
+    if args.residual_hold is not None and args.residual_hold < 0:
+        raise ValueError(f"--residual-hold must be an int >= 0 (agent steps), got {args.residual_hold}")
+    out = {}
+    if args.residual_kind is not None:
+        out["residual_kind"] = args.residual_kind
+    if args.residual_hold is not None:
+        out["residual_hold"] = args.residual_hold
+    if args.residual_threshold is not None:
+        key = "force_threshold" if args.residual_kind == "force" else "residual_threshold"
+        out[key] = args.residual_threshold
+    return out
 
 
 def add_residual_flags(p) -> None:
-    """--residual-gate and --residual-threshold (scenario, render, the sweeps)."""
+    """--residual-gate, --residual-kind, --residual-threshold and --residual-hold (scenario,
+    render, the sweeps)."""
     p.add_argument("--residual-gate", action="store_true",
                    help="the agent acts only while the residual observer flags a disturbance")
+    p.add_argument("--residual-kind", choices=("energy", "force"), default=None,
+                   help="with --residual-gate: the report's energy observer (default) or the LIP "
+                        "force observer, which also sees pushes across the CoM's velocity")
     p.add_argument("--residual-threshold", type=_positive_float, default=None,
-                   help="the observer's flag threshold on |r|, m^2/s, with --residual-gate "
-                        "(default: the env's, 0.02)")
+                   help="the observer's flag threshold on |r|, with --residual-gate: m^2/s for the "
+                        "energy kind (default 0.02), m/s^2 for the force kind (default 2.0)")
+    p.add_argument("--residual-hold", type=int, default=None, metavar="STEPS",
+                   help="with --residual-gate: the gate stays open for STEPS agent steps after a step "
+                        "in which the observer flagged (default 0: only on the step after a flagged "
+                        "last tick, the report's rule)")
 
 
 def cmd_scenario(args) -> int:
@@ -229,7 +251,7 @@ def cmd_scenario(args) -> int:
     overrides = _residual_overrides(args)
     agent = _agent(args.checkpoint)
     metrics, _ = report.scenario_outputs(agent, args.scenario, args.episodes, args.out, seed=args.seed,
-                                         residual_gate=args.residual_gate, log=_log, **overrides)
+                                         residual_gate=args.residual_gate or None, log=_log, **overrides)
     print(json.dumps(metrics, indent=2))
     return 0
 
@@ -246,7 +268,8 @@ def cmd_sweep(args) -> int:
 
     _check_plan_name(args.plan)
     # the residual gate's flags, and the grids' values, are checked before --out is created
-    gate = {"residual_gate": args.residual_gate, **_residual_overrides(args)}
+    # without --residual-gate, an agent's own gate (a config that gates it by the observer) holds
+    gate = {**({"residual_gate": True} if args.residual_gate else {}), **_residual_overrides(args)}
     if args.command == "sweep-slope":
         evaluate.slope_sweep_grid(args.angles, args.episodes)
     else:
@@ -361,7 +384,7 @@ def cmd_render(args) -> int:
     overrides = _residual_overrides(args)
     agent = _agent(args.checkpoint)
     metrics, res = evaluate.run_scenario(agent, args.scenario, 1, seed=args.seed, record=1,
-                                         residual_gate=args.residual_gate, log=_log,
+                                         residual_gate=args.residual_gate or None, log=_log,
                                          first_episode=args.episode, **overrides)
     tr, env = res["trace"], res["env"]
     live = tr["live"][0].astype(bool)

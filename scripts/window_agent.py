@@ -11,11 +11,24 @@ step) is BOUND instead of the source's: the same normalised actions then move th
 BOUND / source bound times as far, a policy in a wider action space without training in it
 (config.json records the source's bound under `action_bound_from`).
 
-Usage: python scripts/window_agent.py SOURCE_FOLDER OUT_FOLDER N [BOUND]
+With --observer KIND, the window opens on the residual observer's flag instead of the env's
+push: the copy's config gates the agent by the observer (residual_gate, residual_kind KIND,
+residual_hold N; no act_after_push_window), so it acts on the N agent steps after a step in
+which the observer flagged. That needs nothing the robot cannot measure (the CoM state and
+the ZMP from the contact forces): a deployable copy (config.json records the kind under
+`observer_window`).
+
+With --anti-collision, the copy keeps the next footstep out of a box around the support
+foot (the env's anti_collision projection, Sim 5's): a wider bound moves the footsteps
+further, into the other foot as well.
+
+Usage: python scripts/window_agent.py SOURCE_FOLDER OUT_FOLDER N [BOUND] [--observer energy|force]
+       [--anti-collision]
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 
@@ -23,37 +36,66 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from mirror_agent import copy_agent  # noqa: E402  (the same copy, another config edit)
 
 
-def window_agent(source: str, out: str, window: int, action_bound: float | None = None) -> str:
-    """Write OUT as SOURCE with act_after_push_window = window (and action_bound, if
-    given); returns out."""
+def window_agent(source: str, out: str, window: int, action_bound: float | None = None,
+                 observer: str | None = None, anti_collision: bool = False) -> str:
+    """Write OUT as SOURCE with act_after_push_window = window (with observer, the residual
+    gate of that kind held for window steps instead), action_bound, if given, and the
+    anti-collision projection on, if asked; returns out."""
     from hrp4_mjx.rl.env_config import env_config_from_dict
 
     def edit(saved):
         action = saved["env"].setdefault("action", {})
-        action["act_after_push_window"] = window
+        if observer is None:
+            action["act_after_push_window"] = window
+        else:
+            action["act_after_push_window"] = 0
+            saved["env"].setdefault("residual", {}).update(residual_gate=True, residual_kind=observer,
+                                                           residual_hold=window)
+            saved["observer_window"] = observer
+        if anti_collision:
+            action["anti_collision"] = True
         if action_bound is not None:
             saved["action_bound_from"] = env_config_from_dict(saved["env"]).action.action_bound
             action["action_bound"] = action_bound
         try:
-            env_config_from_dict(saved["env"])  # the env's own check names a bad value
+            checked = env_config_from_dict(saved["env"])  # the env's own check names a bad value
         except (TypeError, ValueError) as e:
             bound = "" if action_bound is None else f", bound {action_bound!r}"
-            raise SystemExit(f"window {window!r}{bound}: {e}") from None
+            kind = "" if observer is None else f", observer {observer!r}"
+            raise SystemExit(f"window {window!r}{bound}{kind}: {e}") from None
+        if observer is not None:  # every observer setting written out, defaults included
+            saved["env"]["residual"] = dataclasses.asdict(checked.residual)
 
     return copy_agent(source, out, edit, "windowed_from")
 
 
-if __name__ == "__main__":
-    if len(sys.argv) not in (4, 5):
+def main(argv: list[str]) -> str:
+    argv = list(argv)
+    anti_collision = "--anti-collision" in argv
+    argv = [a for a in argv if a != "--anti-collision"]
+    observer = None
+    if "--observer" in argv:
+        i = argv.index("--observer")
+        if i + 1 >= len(argv):
+            raise SystemExit("--observer needs a kind: energy or force")
+        observer = argv[i + 1]
+        del argv[i:i + 2]
+    if len(argv) not in (3, 4):
         raise SystemExit(__doc__)
     try:
-        n = int(sys.argv[3])
+        n = int(argv[2])
     except ValueError:
-        raise SystemExit(f"N must be an int, got {sys.argv[3]!r}") from None
+        raise SystemExit(f"N must be an int, got {argv[2]!r}") from None
+    if observer is not None and n < 1:
+        raise SystemExit(f"N must be >= 1 with --observer (the steps the gate stays open), got {n}")
     bound = None
-    if len(sys.argv) == 5:
+    if len(argv) == 4:
         try:
-            bound = float(sys.argv[4])
+            bound = float(argv[3])
         except ValueError:
-            raise SystemExit(f"BOUND must be a number, got {sys.argv[4]!r}") from None
-    print(window_agent(sys.argv[1], sys.argv[2], n, bound))
+            raise SystemExit(f"BOUND must be a number, got {argv[3]!r}") from None
+    return window_agent(argv[0], argv[1], n, bound, observer, anti_collision)
+
+
+if __name__ == "__main__":
+    print(main(sys.argv[1:]))

@@ -81,6 +81,12 @@ def test_eval_commands_reject_bad_input_before_compiling(tmp_path):
     for sweep in ("sweep-push", "sweep-slope"):
         out = _run(sweep, "--residual-threshold", "0.005", "--out", str(tmp_path))
         assert out.returncode == 2 and "--residual-threshold 0.005" in out.stderr  # without the gate
+    out = _run("sweep-push", "--residual-kind", "force", "--residual-hold", "20", "--out", str(tmp_path))
+    assert out.returncode == 2 and "--residual-kind force" in out.stderr  # without the gate
+    out = _run("sweep-push", "--residual-gate", "--residual-hold", "-1", "--out", str(tmp_path))
+    assert out.returncode == 2 and "--residual-hold" in out.stderr and "-1" in out.stderr
+    out = _run("sweep-push", "--residual-gate", "--residual-kind", "momentum", "--out", str(tmp_path))
+    assert out.returncode == 2 and "momentum" in out.stderr
     out = _run("report", "--scenarios", "sim1,sim7", "--out", str(tmp_path))
     assert out.returncode == 2 and "sim7" in out.stderr
     out = _run("render", "--scenario", "sim1", "--width", "321", "--out", str(tmp_path / "v.mp4"))

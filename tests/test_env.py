@@ -640,6 +640,42 @@ def test_act_after_push_window_applies_the_action_only_after_a_push():
         make_env_config(act_after_push_window=-1)
 
 
+def test_force_observer_hold_opens_the_gate_after_a_detected_push():
+    """residual_gate with the LIP force observer and residual_hold = 2: a 1-tick 400 N push
+    across the walk (+y on the straight plan, the direction the energy observer sees least)
+    flags on its own step, and the same full action every step is then applied on the 2
+    agent steps after it and nowhere else; observer_gate's rule by hand; bad values named."""
+    from hrp4_mjx.rl.env import observer_gate
+
+    cfg = make_env_config("approach3", eval_plan="straight", push_probability=0.0, curriculum=False,
+                          fixed_slope_x=0.0, fixed_slope_y=0.0, residual_gate=True,
+                          residual_kind="force", residual_hold=2)
+    env = FootstepEnv(cfg)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(0))
+    forced = ForcedDisturbance(push=jnp.asarray(True), push_body=jnp.asarray(env.push_bodies[0], jnp.int32),
+                               push_force=jnp.array([0.0, 400.0, 0.0]), push_offset=jnp.zeros(3))
+    quiet = forced.replace(push=jnp.asarray(False))
+    acted, flagged, since = [], [], []
+    for t in range(6):
+        state = step(state, jnp.array([1.0, 0.0, 0.0]), forced if t == 2 else quiet)
+        acted.append(float(state.metrics["intervened"]))
+        flagged.append(float(state.metrics["residual_flagged"]))
+        since.append(int(state.pipeline_state.steps_since_flag))
+    assert flagged == [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+    assert since == [PUSH_FREE, PUSH_FREE, 0, 1, 2, 3]
+    assert acted == [0.0, 0.0, 0.0, 1.0, 1.0, 0.0]
+    # hold 0 (the report's rule) reads the last tick's flag; a hold reads the count
+    report_rule = make_env_config(residual_gate=True)
+    assert bool(observer_gate(report_rule, jnp.bool_(True), PUSH_FREE))
+    assert not bool(observer_gate(report_rule, jnp.bool_(False), 0))
+    assert [bool(observer_gate(cfg, jnp.bool_(False), n)) for n in (0, 1, 2)] == [True, True, False]
+    with pytest.raises(ValueError, match="residual_kind = 'momentum'"):
+        make_env_config(residual_kind="momentum")
+    with pytest.raises(ValueError, match="residual_hold = -1: must be an int >= 0"):
+        make_env_config(residual_hold=-1)
+
+
 def test_timing_cost_charges_the_applied_timing_entry():
     """A step-timing entry of 0.5 is charged timing_change_cost x 0.25 by the env's reward;
     0 is free; the hybrid's shut gate applies no timing and is charged nothing."""

@@ -258,3 +258,57 @@ def test_make_params_validates():
         params(window=0)
     with pytest.raises(ValueError):
         params(gain=0.0)
+
+
+def force_params(gain=100.0, threshold=1.0, window=1):
+    return residual.make_residual_params(CFG, gain=gain, threshold=threshold, window=window, kind="force")
+
+
+@pytest.mark.parametrize("gain,dt", [(100.0, 0.01), (30.0, 0.002)])
+def test_force_kind_step_response_is_the_external_acceleration(gain, dt):
+    """The force kind on the constant-force glide: the LIP predicts eta^2 c, the CoM does not
+    accelerate, so the external force per unit mass is -eta^2 c_xy, and r_k = -eta^2 c_xy
+    (1 - beta^k) (the energy kind's recursion, per axis). v is across c here, so the energy
+    residual n0 = -v.c is 0: the energy observer cannot see this force at all."""
+    ticks = 60
+    v, c = np.array([0.0, 0.3, 0.0]), np.array([0.05, 0.0, 0.0])
+    energy_r, _ = _run(params(gain), *constant_push(v, c, dt, ticks), dt)
+    assert np.max(np.abs(energy_r)) < 1e-6
+    force_r, flagged = _run(force_params(gain, threshold=0.5 * ETA**2 * 0.05), *constant_push(v, c, dt, ticks), dt)
+    a = 0.5 * gain * dt
+    k = np.arange(1, ticks + 1)[:, None]
+    expected = -ETA**2 * c[:2] * (1 - ((1 - a) / (1 + a)) ** k)
+    np.testing.assert_allclose(force_r, expected, rtol=1e-5, atol=1e-5 * ETA**2 * 0.05)
+    # window 1: flagged from the first tick |r| exceeds the threshold (half the force)
+    above = np.linalg.norm(expected, axis=-1) > 0.5 * ETA**2 * 0.05
+    np.testing.assert_array_equal(flagged, above)
+
+
+def test_force_kind_impulse_peak_by_hand():
+    """A velocity jump dv over one tick (a 1-tick push of F = m dv / dt) on a CoM otherwise
+    at rest on its ZMP: r jumps to G dv / (1 + G dt / 2) on that tick and decays by the
+    pole beta = (1 - a) / (1 + a) on every tick after it."""
+    gain, dt, ticks = 100.0, 0.01, 8
+    dv = np.array([0.06, -0.08, 0.0])  # 0.1 m/s: a 1-tick 380 N push on 38 kg
+    com_vel = np.zeros((ticks + 1, 3))
+    com_vel[3:] = dv
+    # the CoM stays (to first order) over its ZMP: no LIP acceleration on any tick
+    com_pos = np.broadcast_to(np.array([0.0, 0.0, H]), (ticks + 1, 3))
+    zmp = com_pos - np.array([0.0, 0.0, H])
+    r, flagged = _run(force_params(gain, threshold=3.0), com_pos, com_vel, zmp, dt)
+    a = 0.5 * gain * dt
+    beta = (1 - a) / (1 + a)
+    peak = gain * dv[:2] / (1 + a)  # 6.67 m/s^2 in norm
+    expected = np.zeros((ticks, 2))
+    expected[2:] = peak * beta ** np.arange(ticks - 2)[:, None]
+    np.testing.assert_allclose(r, expected, rtol=1e-5, atol=1e-6)
+    # |r| = 6.67 then 2.22: flagged on the push's tick only, at 3 m/s^2
+    np.testing.assert_array_equal(flagged, np.arange(ticks) == 2)
+
+
+def test_observer_kind_is_checked():
+    with pytest.raises(ValueError, match="observer kind 'momentum'"):
+        residual.make_residual_params(CFG, kind="momentum")
+    state = residual.init_residual(force_params())
+    assert state.r.shape == (2,) and state.quantity.shape == (2,)
+    assert residual.init_residual(params()).r.shape == ()

@@ -319,6 +319,29 @@ def test_window_agent_script_sets_the_window_and_keeps_the_parameters(tmp_path):
     with pytest.raises(SystemExit, match="window 20, bound -0.01: .*action_bound = -0.01"):
         script.window_agent(src, str(tmp_path / "bad_bound"), 20, -0.01)
     assert not (tmp_path / "bad_bound").exists()
+    # the observer's window: the residual gate of that kind, held N steps, no privileged
+    # window; every observer setting written out; the gate is the agent's in evaluations
+    from hrp4_mjx.harness import evaluate
+
+    seen = script.main([src, str(tmp_path / "f20"), "20", "0.04", "--observer", "force", "--anti-collision"])
+    seen_cfg, _, seen_params, _ = load_networks(seen)
+    rc = seen_cfg.residual
+    assert (rc.residual_gate, rc.residual_kind, rc.residual_hold) == (True, "force", 20)
+    assert seen_cfg.action.act_after_push_window == 0 and seen_cfg.action.action_bound == 0.04
+    assert seen_cfg.action.anti_collision and not wide_cfg.action.anti_collision
+    with open(os.path.join(seen, "config.json")) as f:
+        saved = json.load(f)
+    assert saved["observer_window"] == "force" and saved["env"]["residual"]["force_threshold"] == 2.0
+    for a, b in zip(leaves(seen_params), leaves(src_params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    agent = evaluate.load_agent(seen)
+    for cfg_of in (evaluate.sweep_env_config(agent, "straight"), evaluate.scenario_env_config(agent, "sim3")):
+        assert (cfg_of.residual.residual_gate, cfg_of.residual.residual_hold) == (True, 20)
+    assert not evaluate.sweep_env_config(evaluate.load_agent(src), "straight").residual.residual_gate
+    with pytest.raises(SystemExit, match="window 20, observer 'momentum': .*residual_kind"):
+        script.main([src, str(tmp_path / "bad_kind"), "20", "--observer", "momentum"])
+    with pytest.raises(SystemExit, match="N must be >= 1 with --observer"):
+        script.main([src, str(tmp_path / "zero"), "0", "--observer", "force"])
 
 
 def test_mirror_agent_script_switches_the_mirror_on_when_loaded(tmp_path):
@@ -436,3 +459,36 @@ def test_post_push_actions_by_hand():
         mod.compare(agent, oracle, push, np.zeros(4), np.zeros(4), np.zeros(4), steps=0, entries=entries)
     with pytest.raises(ValueError, match="share no entry"):
         mod.compare(agent, oracle, push, np.zeros(4), np.zeros(4), np.zeros(4), steps=2, entries={})
+
+
+def test_push_detector_peaks_by_hand():
+    """scripts/push_detector.py's bookkeeping on made-up traces: 2 episodes x 6 agent steps
+    x 2 ticks; the quiet maximum before a push, the peak on the push's step and the next,
+    Sim 3's steps away from pushes (not the fall of a failed episode)."""
+    mod = _script_module("push_detector")
+    r = np.zeros((2, 6, 2))
+    flag = np.zeros((2, 6, 2), bool)
+    live = np.ones((2, 6), bool)
+    r[0, 0, 0] = 50.0  # before SKIP: left out
+    r[0, 2, 1] = -1.5  # quiet, before the push (|r| counts)
+    r[0, 4, 0], flag[0, 4, 0] = 7.0, True  # the push's step
+    r[0, 5, 1] = 9.0  # 2 steps after the push at step 3: outside its answer
+    r[1, 3, 0] = 2.0  # no push: quiet everywhere from SKIP
+    live[1, 5] = False
+    r[1, 5, 0] = 99.0  # not live
+    out = mod.push_peaks(r, flag, live, np.array([3, -1]))
+    np.testing.assert_allclose(out["quiet_max"], [1.5, 2.0])
+    np.testing.assert_allclose(out["push_peak"], [7.0, 0.0])
+    np.testing.assert_array_equal(out["push_flagged"], [True, False])
+    # Sim 3: episode 0 pushed on step 2 (steps 2-3 are the push's), episode 1 failed at
+    # length 5 (its last 3 steps, 2-4, are the fall)
+    push_active = np.zeros((2, 6, 2), bool)
+    push_active[0, 2, 1] = True
+    r2 = np.zeros((2, 6, 2))
+    r2[0, 2, 1], r2[0, 3, 0], r2[0, 4, 1] = 6.0, 5.0, 1.0
+    r2[1, 2, 0], r2[1, 4, 0] = 0.5, 8.0
+    flag2 = r2 > 3.0
+    aw = mod.away_from_pushes(r2, flag2, live, push_active, np.array([1.0, 0.0]))
+    np.testing.assert_allclose(aw["quiet_max"], [1.0, 0.0])
+    np.testing.assert_array_equal(aw["quiet_flagged"], [False, False])
+    np.testing.assert_allclose(aw["push_peaks"], [6.0])

@@ -53,6 +53,19 @@ Magnitudes: with the report's 1/eta^2 scaling, r is small: a 100 N push on HRP-4
 (m = 38 kg, eta^2 = g/h = 12.9 1/s^2) with the CoM moving at 0.3 m/s along it gives
 n ~ 0.06 m^2/s, so the threshold has to be calibrated in these units (m^2/s) on nominal
 walks; the DESIGN's "threshold ~ 1" suits an unscaled energy (r eta^2, m^2/s^3).
+
+The LIP force observer (kind "force", not the report's): the same first-order filter on
+the horizontal CoM momentum instead of the energy. With Q = p_c'_xy and the LIP's rate
+P = eta^2 (p_c - p_z)_xy, r' = G (Q' - P - r) gives r(s) = G/(G+s) F_xy(s)/m: the
+horizontal external force per unit mass, in m/s^2, whatever the CoM velocity. The energy
+residual sees the push's power p_c'^T F, so a push across the CoM's velocity barely moves
+it: measured on HRP-4's nominal straight walk, a 1-tick 400 N torso push peaks at |r| =
+0.0025 m^2/s in the worst direction and phase, below the quiet walk's own 0.0115, while
+the force residual's smallest peak at 300 N is 5.1 m/s^2 against the quiet walk's 1.14
+(docs/push_detector.md). A 1-tick push is an impulse, so |r| jumps by G dv / (1 + G dt / 2)
+on the push's tick and decays by the pole beta within a few ticks: the force observer
+flags with a window of 1 tick. Both kinds share the discrete update below (vector Q, P, r
+for the force kind); the flag is on |r| (the Euclidean norm for the force kind).
 """
 
 from __future__ import annotations
@@ -69,10 +82,11 @@ class ResidualParams:
     """Observer parameters. All leaves are traced scalars except the static `window`."""
 
     gain: jax.Array | float  # G, 1/s (observer bandwidth)
-    threshold: jax.Array | float  # on |r|, m^2/s
+    threshold: jax.Array | float  # on |r|: m^2/s (energy), m/s^2 (force)
     eta: jax.Array | float  # LIP natural frequency sqrt(g/h), 1/s
     g: jax.Array | float  # gravity, m/s^2 (along -z in the LIP model)
     window: int = struct.field(pytree_node=False, default=5)  # ticks, static, >= 1
+    kind: str = struct.field(pytree_node=False, default="energy")  # "energy" (report) or "force"
 
 
 @struct.dataclass
@@ -86,24 +100,29 @@ class ResidualInputs:
 
 @struct.dataclass
 class ResidualState:
-    """Observer memory for one robot (all scalars)."""
+    """Observer memory for one robot: () for the energy kind, (2,) for the force kind."""
 
-    energy: jax.Array  # () m^2, E at the previous tick (eq. 20)
-    power: jax.Array  # () m^2/s, model power P at the previous tick (eq. 21)
-    r: jax.Array  # () m^2/s, residual at the previous tick
+    quantity: jax.Array  # Q at the previous tick: E, m^2 (eq. 20); p_c'_xy, m/s
+    model_rate: jax.Array  # the LIP's dQ/dt at the previous tick: P, m^2/s (eq. 21); m/s^2
+    r: jax.Array  # residual at the previous tick: m^2/s; m/s^2
     count: jax.Array  # () int32, consecutive ticks with |r| > threshold, saturated at window
     primed: jax.Array  # () bool, energy/power hold a real previous tick
 
 
+KINDS = ("energy", "force")
+
+
 def make_residual_params(cfg: ControllerConfig, gain: float = 100.0, threshold: float = 1.0,
-                         window: int = 5) -> ResidualParams:
+                         window: int = 5, kind: str = "energy") -> ResidualParams:
     """Params with the controller's LIP (eta, g); defaults are the DESIGN's G, threshold."""
     if not (isinstance(window, int) and window >= 1):
         raise ValueError(f"window must be an int >= 1, got {window!r}")
     if not gain > 0:
         raise ValueError(f"gain must be > 0, got {gain!r}")
+    if kind not in KINDS:
+        raise ValueError(f"observer kind {kind!r}: choose one of {KINDS}")
     return ResidualParams(gain=float(gain), threshold=float(threshold), eta=float(cfg.eta),
-                          g=float(cfg.g), window=window)
+                          g=float(cfg.g), window=window, kind=kind)
 
 
 def lip_energy(params: ResidualParams, com_vel: jax.Array) -> jax.Array:
@@ -118,6 +137,20 @@ def lip_power(params: ResidualParams, com_pos: jax.Array, com_vel: jax.Array,
             - params.g / params.eta**2 * com_vel[..., 2])
 
 
+def lip_force_rate(params: ResidualParams, com_pos: jax.Array, zmp: jax.Array) -> jax.Array:
+    """The LIP's horizontal CoM acceleration eta^2 (p_c - p_z)_xy (eq. 19); (..., 3) -> (..., 2) m/s^2."""
+    return params.eta**2 * (com_pos - zmp)[..., :2]
+
+
+def observed(params: ResidualParams, inputs: ResidualInputs):
+    """(Q, the LIP's dQ/dt) of the observer's kind at one tick: (E, P) () or (p_c'_xy,
+    eta^2 (p_c - p_z)_xy) (2,)."""
+    if params.kind == "force":
+        return inputs.com_vel[..., :2], lip_force_rate(params, inputs.com_pos, inputs.zmp)
+    return (lip_energy(params, inputs.com_vel),
+            lip_power(params, inputs.com_pos, inputs.com_vel, inputs.zmp))
+
+
 def init_residual(params: ResidualParams, inputs: ResidualInputs | None = None) -> ResidualState:
     """Observer at rest (r = 0, no flag).
 
@@ -127,21 +160,25 @@ def init_residual(params: ResidualParams, inputs: ResidualInputs | None = None) 
     reset). dtype follows inputs.com_vel (float32 without inputs).
     """
     if inputs is None:
-        zero = jnp.zeros((), jnp.float32)
-        return ResidualState(energy=zero, power=zero, r=zero, count=jnp.zeros((), jnp.int32),
+        zero = jnp.zeros((2,) if params.kind == "force" else (), jnp.float32)
+        return ResidualState(quantity=zero, model_rate=zero, r=zero, count=jnp.zeros((), jnp.int32),
                              primed=jnp.zeros((), bool))
-    energy = lip_energy(params, inputs.com_vel)
-    power = lip_power(params, inputs.com_pos, inputs.com_vel, inputs.zmp)
-    return ResidualState(energy=energy, power=power, r=jnp.zeros_like(energy),
+    quantity, rate = observed(params, inputs)
+    return ResidualState(quantity=quantity, model_rate=rate, r=jnp.zeros_like(quantity),
                          count=jnp.zeros((), jnp.int32), primed=jnp.ones((), bool))
 
 
+def residual_magnitude(r: jax.Array) -> jax.Array:
+    """|r|: the absolute value of the energy residual (), the norm of the force residual (2,)."""
+    return jnp.abs(r) if r.ndim == 0 else jnp.linalg.norm(r, axis=-1)
+
+
 def window_flag(params: ResidualParams, count: jax.Array, r: jax.Array):
-    """Sliding-window detection: (count () int32, r () m^2/s) -> (count, flagged () bool).
+    """Sliding-window detection: (count () int32, r) -> (count, flagged () bool).
 
     flagged <=> |r| > threshold on each of the last `params.window` ticks.
     """
-    above = jnp.abs(r) > params.threshold
+    above = residual_magnitude(r) > params.threshold
     count = jnp.where(above, jnp.minimum(count + 1, params.window), 0).astype(jnp.int32)
     return count, count >= params.window
 
@@ -156,16 +193,15 @@ def residual_step(params: ResidualParams, state: ResidualState, inputs: Residual
       inputs: ResidualInputs at t_k (com_pos, com_vel, zmp, each (3,)).
       dt: t_k - t_{k-1}, s (the control tick, 0.01 s).
     Returns:
-      (state, r () m^2/s, flagged () bool).
+      (state, r, flagged () bool): r () m^2/s, signed (energy); (2,) m/s^2 (force).
     """
-    energy = lip_energy(params, inputs.com_vel)
-    power = lip_power(params, inputs.com_pos, inputs.com_vel, inputs.zmp)
+    quantity, rate = observed(params, inputs)
     a = 0.5 * params.gain * dt
-    drive = (energy - state.energy) - 0.5 * dt * (power + state.power)
+    drive = (quantity - state.quantity) - 0.5 * dt * (rate + state.model_rate)
     r = ((1.0 - a) * state.r + params.gain * drive) / (1.0 + a)
     r = jnp.where(state.primed, r, jnp.zeros_like(r))
     count, flagged = window_flag(params, state.count, r)
-    new = ResidualState(energy=energy, power=power, r=r, count=count,
+    new = ResidualState(quantity=quantity, model_rate=rate, r=r, count=count,
                         primed=jnp.ones((), bool))
     return new, r, flagged
 

@@ -148,13 +148,16 @@ def scenario_env_config(agent: Agent, scenario: str, **overrides) -> EnvConfig:
 def agent_env_config(agent: Agent, **overrides) -> EnvConfig:
     """The defaults with what the agent is, from its own config: its robot, step timing,
     and its `action` and `observation` sub-configs (what it observes, how its action
-    acts; approach 4 also keeps its reward switch use_ang_mom_reward), plus `overrides`
-    (flat keys: the plan, disturbances, curriculum of an evaluation), which win."""
+    acts; approach 4 also keeps its reward switch use_ang_mom_reward; an agent gated by
+    the residual observer, its `residual` sub-config), plus `overrides` (flat keys: the
+    plan, disturbances, curriculum of an evaluation), which win."""
     own = agent.env_cfg
     mine = {"robot": own.robot, "step_timing": own.step_timing, "action": own.action,
             "observation": own.observation}
     if own.observation.angular_momentum_obs:
         mine["use_ang_mom_reward"] = own.reward.use_ang_mom_reward
+    if own.residual.residual_gate:  # the observer's gate is part of such an agent
+        mine["residual"] = own.residual
     return make_env_config(None, **{**mine, **overrides})
 
 
@@ -168,9 +171,16 @@ def sweep_env_config(agent: Agent, plan: str, **overrides) -> EnvConfig:
 
 def _residual_record(cfg: EnvConfig) -> dict:
     """Whether the agent acted only on the residual observer's flags, and at what
-    threshold (m^2/s): recorded by scenarios and sweeps alike."""
-    return {"residual_gate": cfg.residual.residual_gate,
-            "residual_threshold": cfg.residual.residual_threshold}
+    threshold (m^2/s): recorded by scenarios and sweeps alike; with the force observer or a
+    hold, which (its threshold in m/s^2) and how long the gate stays open."""
+    rc = cfg.residual
+    out = {"residual_gate": rc.residual_gate, "residual_threshold": rc.residual_threshold}
+    if rc.residual_kind != "energy":
+        out.update(residual_kind=rc.residual_kind, force_threshold=rc.force_threshold,
+                   force_window=rc.force_window)
+    if rc.residual_hold:
+        out["residual_hold"] = rc.residual_hold
+    return out
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -507,14 +517,16 @@ def gate_ratio_interval(after_sum, after_n, quiet_sum, quiet_n,
 
 
 def run_scenario(agent: Agent, scenario: str, episodes: int, seed: int = 0, record: int = 1,
-                 residual_gate: bool = False, chunk: int = 20, log=None, first_episode: int = 0,
+                 residual_gate: bool | None = None, chunk: int = 20, log=None, first_episode: int = 0,
                  **overrides) -> tuple[dict, dict]:
     """(metrics, raw results) of `episodes` episodes of a named scenario: episodes
     first_episode .. first_episode + episodes - 1 of `seed` (with a deterministic agent,
-    episode e is the one of that index in any larger evaluation of the seed)."""
+    episode e is the one of that index in any larger evaluation of the seed). residual_gate
+    None: the agent's own (off, unless its config gates it by the observer)."""
     if first_episode < 0:
         raise ValueError(f"first_episode must be >= 0, got {first_episode}")
-    cfg = scenario_env_config(agent, scenario, residual_gate=residual_gate, **overrides)
+    gate = {} if residual_gate is None else {"residual_gate": residual_gate}
+    cfg = scenario_env_config(agent, scenario, **gate, **overrides)
     keys = None if first_episode == 0 else episode_keys(seed, first_episode + episodes)[first_episode:]
     res = run_episodes(cfg, agent, episodes, seed=seed, record=record, chunk=chunk, log=log, reset_keys=keys)
     metrics = summarize(res)

@@ -22,7 +22,7 @@ def save_sweeps(out: str, kind: str, sweeps: list, title: str) -> str:
     return f"sweep_{kind}.png"
 
 
-def scenario_outputs(agent, scenario, episodes, out, seed=0, residual_gate=False, record=1, log=None,
+def scenario_outputs(agent, scenario, episodes, out, seed=0, residual_gate=None, record=1, log=None,
                      **overrides):
     """Runs a scenario and writes metrics.json + the report's plots into `out`; `overrides`
     (EnvConfig flat keys, e.g. residual_threshold) apply on top of the scenario's."""

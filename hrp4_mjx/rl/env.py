@@ -8,7 +8,7 @@ env_state.py), each a function of the static `EnvSpec` (config, controller, plan
   force_push        an evaluation's `ForcedDisturbance` (explicit argument, optional)
   sample_push       a random push (curriculum-scaled) if none is in progress
   run_ticks         K control ticks in a lax.scan (controller.py) under the slope and the
-                    push, with the energy residual observer (residual.py)
+                    push, with the residual observer (residual.py)
   episode_outcome   terminations (terminations.py), plan completion, truncation
   reward_inputs     -> rewards.compute_rewards (eq. 6-13, + eq. 18 for approach 4)
   observe           eq. (5)'s named blocks (observation.py), frame-stacked
@@ -92,7 +92,7 @@ class EnvSpec:
     layout: the observation's named blocks.
     pool: plan names; pool_vrefs (P, S, 3) their reference velocities padded to the plan
       capacity; pool_lengths (P,) their footstep counts.
-    residual_params: the energy observer's.
+    residual_params: the residual observer's (cfg.residual.residual_kind).
     init_walker: the walker of an episode's first tick (its plan replaced per episode).
     push_bodies: (4,) body ids in PUSH_BODY_NAMES order (torso, base, left, right foot).
     l_des: (P, T, 3) nominal angular momentum (approach 4), or None.
@@ -147,9 +147,7 @@ def make_env_spec(cfg: EnvConfig | None = None, controller: ctl.Controller | Non
     return EnvSpec(
         cfg=cfg, ctrl=ctrl, layout=observation_layout(cfg), pool=pool,
         pool_vrefs=jnp.asarray(np.stack(vrefs)), pool_lengths=jnp.asarray(lengths, jnp.int32),
-        residual_params=residual.make_residual_params(ccfg, gain=cfg.residual.residual_gain,
-                                                      threshold=cfg.residual.residual_threshold,
-                                                      window=cfg.residual.residual_window),
+        residual_params=observer_params(cfg, ccfg),
         init_walker=ctl.init_walker(ctrl, ctl.build_plan(ctrl, cfg.levels.default_plan)),
         push_bodies=np.array([robot.torso_body, robot.base_body,
                               int(robot.mj_model.site_bodyid[robot.left_sole_site]),
@@ -230,7 +228,8 @@ def start_episode(spec: EnvSpec, rng, key, cur: curriculum.CurriculumState, slop
         residual=residual.init_residual(spec.residual_params), residual_flag=jnp.zeros((), bool),
         obs_history=observation.first_stack(spec.layout, frame), rng=rng,
         agent_steps=jnp.zeros((), jnp.int32), last_step_index=jnp.zeros((), jnp.int32),
-        steps_since_push=jnp.asarray(PUSH_FREE, jnp.int32))
+        steps_since_push=jnp.asarray(PUSH_FREE, jnp.int32),
+        steps_since_flag=jnp.asarray(PUSH_FREE, jnp.int32))
 
 
 def initial_state(spec: EnvSpec, rng, slope=None) -> EnvState:
@@ -274,9 +273,27 @@ def timing_entry(cfg: EnvConfig) -> int | None:
     return action_layout(cfg).get("timing")
 
 
+def observer_params(cfg: EnvConfig, ccfg) -> residual.ResidualParams:
+    """The observer of cfg.residual: the energy kind with residual_threshold and _window,
+    the force kind with force_threshold and force_window."""
+    rc = cfg.residual
+    force = rc.residual_kind == "force"
+    return residual.make_residual_params(ccfg, gain=rc.residual_gain,
+                                         threshold=rc.force_threshold if force else rc.residual_threshold,
+                                         window=rc.force_window if force else rc.residual_window,
+                                         kind=rc.residual_kind)
+
+
+def observer_gate(cfg: EnvConfig, residual_flag, steps_since_flag):
+    """() bool, the residual gate of the next agent step: the last tick's flag (residual_hold
+    0, the report's rule), or a flag on any tick of the last residual_hold agent steps."""
+    hold = cfg.residual.residual_hold
+    return residual_flag if hold == 0 else jnp.asarray(steps_since_flag) < hold
+
+
 def decode_action(cfg: EnvConfig, action, residual_flag, steps_since_push=PUSH_FREE) -> Action:
     """Action (3,) [+xi] [+timing] [+gate] in [-1, 1] -> Action; with cfg.residual.residual_gate (evaluation)
-    the displacement acts only while the observer flags a disturbance, and with
+    the displacement acts only while residual_flag (observer_gate's) is set, and with
     cfg.action.act_after_push_window = N only on the N agent steps after a push's
     (steps_since_push < N: EnvState's count, 0 on the step after the push's)."""
     ac, layout = cfg.action, action_layout(cfg)
@@ -416,6 +433,8 @@ def run_ticks(spec: EnvSpec, walker: ctl.WalkerState, dist: Disturbance, res: re
         w, tinfo = ctl.control_tick(spec.ctrl, w)
         r_state, r, flag = residual.residual_step(params, r_state, residual.inputs_from_tick(tinfo),
                                                   ccfg.dt_s)
+        if params.kind == "force":  # logged as |r|, m/s^2 (the energy kind's r is a signed scalar)
+            r = residual.residual_magnitude(r)
         return (w, ticks_left - 1, r_state), (tinfo, r, flag, active, w.data.qpos)
 
     (walker, ticks_left, res), (tinfo, res_r, res_flag, active, qpos) = jax.lax.scan(
@@ -569,7 +588,8 @@ def observe_step(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks:
 def evaluation_trace(ticks: Ticks, act: Action, metrics: dict, outcome: Outcome, track, push_force) -> dict:
     """What the evaluation records of an agent step (per tick where the field has ticks)."""
     info = ticks.info
-    return {"com_pos": info.com_pos, "zmp": info.zmp_measured, "residual": ticks.residual_r,
+    return {"com_pos": info.com_pos, "com_vel": info.com_vel, "zmp": info.zmp_measured,
+            "residual": ticks.residual_r,
             "residual_flag": ticks.residual_flag, "push_active": ticks.push_active,
             "push_point": ticks.push_point, "push_force": push_force, "xi": act.xi,
             "acted": metrics["intervened"], "step_index": outcome.timing.index, "qpos": ticks.qpos,
@@ -582,7 +602,8 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
     """One agent step WITHOUT the reset: (the episode's own EnvState after it, Transition)."""
     cfg = spec.cfg
     key, k_push, k_reset = jax.random.split(state.rng, 3)
-    act = decode_action(cfg, action, state.residual_flag, state.steps_since_push)
+    act = decode_action(cfg, action, observer_gate(cfg, state.residual_flag, state.steps_since_flag),
+                        state.steps_since_push)
     walker, timing, disp_info = apply_action(spec, state.walker, state.nominal_plan, act,
                                              state.disturbance.slope)
     dist = force_push(cfg, state.disturbance, forced)
@@ -608,7 +629,9 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
                               residual_flag=ticks.residual_flag[-1], obs_history=stack, rng=key,
                               curriculum=cur, agent_steps=agent_steps, last_step_index=outcome.timing.index,
                               steps_since_push=jnp.where(push_onset, 0,
-                                                         jnp.minimum(state.steps_since_push + 1, PUSH_FREE)))
+                                                         jnp.minimum(state.steps_since_push + 1, PUSH_FREE)),
+                              steps_since_flag=jnp.where(jnp.any(ticks.residual_flag), 0,
+                                                         jnp.minimum(state.steps_since_flag + 1, PUSH_FREE)))
     trace = evaluation_trace(ticks, act, metrics, outcome, track, push_force)
     return new_state, Transition(obs=stack, reward=reward, done=outcome.done, truncated=outcome.truncated,
                                  terminated=outcome.terminated, metrics=metrics, reset_key=k_reset,

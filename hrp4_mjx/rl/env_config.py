@@ -10,7 +10,7 @@
   disturbance  DisturbanceConfig  random pushes and slopes (full ranges)
   levels       CurriculumConfig   the curriculum: levels, experience, the plan pool
   evaluation   EvaluationConfig   evaluation-only: a fixed plan, a fixed slope
-  residual     ResidualConfig     the energy-based residual observer (and its gate)
+  residual     ResidualConfig     the residual observer, energy-based or LIP force (and its gate)
 
 so `cfg.action.action_bound`, `cfg.levels.start_level`, ... "What an agent is" (the
 networks' input and output, how its action acts) is robot, step_timing, `action` and
@@ -400,6 +400,19 @@ class ResidualConfig:
     residual_gain: float = 100.0  # G, 1/s
     residual_threshold: float = 0.02  # on |r|, m^2/s (calibrated on nominal walks: see README)
     residual_window: int = 5  # ticks above threshold before a flag
+    # "energy": the report's observer (the fields above); "force": the LIP force observer
+    # (residual.py), which sees a push across the CoM's velocity as well as along it, with
+    # its own threshold and window (below)
+    residual_kind: str = "energy"
+    # on the force residual |r|, m/s^2: nominal HRP-4's flat straight walk peaks at 1.14,
+    # and a 1-tick torso push at about 0.017 per N (5.1 or more at 300 N), so 2.0 flags
+    # 1-tick pushes from about 120 N and not that walk (docs/push_detector.md)
+    force_threshold: float = 2.0
+    force_window: int = 1  # ticks above force_threshold before a flag (a push is an impulse)
+    # with residual_gate: agent steps the gate stays open after a step in which the observer
+    # flagged on any tick (a detector-triggered window); 0: open only on a step after one
+    # whose last tick flagged (the report's rule, which suits the energy kind's window)
+    residual_hold: int = 0
 
     def __post_init__(self):
         validate(self, _RESIDUAL_RULES)
@@ -408,7 +421,10 @@ class ResidualConfig:
 _RESIDUAL_RULES = {
     **bool_rules(ResidualConfig),
     "residual_window": int_at_least(1),
-    **{name: positive for name in ("residual_gain", "residual_threshold")},
+    "force_window": int_at_least(1),
+    "residual_hold": int_at_least(0),
+    "residual_kind": one_of(("energy", "force")),
+    **{name: positive for name in ("residual_gain", "residual_threshold", "force_threshold")},
 }
 
 # EnvConfig's sub-config fields and their classes

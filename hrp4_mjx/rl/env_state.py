@@ -73,7 +73,7 @@ class EnvState:
     plan_index: () int32 index of the episode's plan in the env's pool.
     disturbance: the slope and the push in progress.
     curriculum: level and experience (survives the resets).
-    residual: the energy observer's memory; residual_flag () bool its flag at the last tick.
+    residual: the residual observer's memory; residual_flag () bool its flag at the last tick.
     obs_history: (frame_stack x frame size,) the stacked observation, oldest frame first.
     rng: the episode's key, split once per agent step.
     agent_steps: () int32 agent steps of this episode.
@@ -81,6 +81,8 @@ class EnvState:
     steps_since_push: () int32 agent steps completed since the one a push began in (0
       right after it; PUSH_FREE at the start of an episode and after it, capped there):
       the reward's gate_push_window.
+    steps_since_flag: () int32 the same count from the last step in which the residual
+      observer flagged on any tick (PUSH_FREE before the first): the residual gate's hold.
     """
 
     walker: ctl.WalkerState
@@ -95,6 +97,7 @@ class EnvState:
     agent_steps: jax.Array
     last_step_index: jax.Array
     steps_since_push: jax.Array
+    steps_since_flag: jax.Array
 
 
 # EnvState.steps_since_push of an episode without a push yet (and its cap)
