@@ -9,7 +9,7 @@ IS-MPC (its walk does not depend on the observer) with the observer of each KIND
     largest |r| before the push (from agent step SKIP on) and on the push's agent step
     and the one after it, per force and direction, and whether the kind's flag (its
     default threshold and window) rose there;
-  - on Sim 3 (3 deg + 1 deg slopes, 50-150 N pushes, the training plans): the largest |r|
+  - on Sim 3 (the straight plan on 3 deg + 1 deg slopes, 50-150 N pushes): the largest |r|
     of each episode away from its pushes (not on a push's agent step or the one after it,
     and not on the last 3 agent steps of a failed episode, the fall itself), and how many
     episodes the kind's flag rose in there (false alarms).
@@ -101,9 +101,10 @@ def main(argv=None) -> None:
 
     agent = evaluate.nominal_agent("approach3_timing")
     grid = evaluate.push_sweep_grid(forces, args.phases, 8, phases=args.phases)
-    force = np.linalg.norm(grid.forced_push.force, axis=1)
-    fx, fy = grid.forced_push.force[:, 0], grid.forced_push.force[:, 1]
-    direction = np.round(np.degrees(np.arctan2(fy, fx))) % 360
+    # each episode's force and direction from the grid's points (the float32 force vectors'
+    # norms are not exactly the grid's forces)
+    force = np.repeat([f for _, f in grid.points], grid.episodes_per_point)
+    direction = np.repeat([round(np.degrees(a)) for a, _ in grid.points], grid.episodes_per_point)
     push_step = np.where(force > 0, grid.forced_push.step, -1)
     out = {"forces": forces, "phases": args.phases, "skip_agent_steps": SKIP, "answer_agent_steps": AFTER,
            "sim3_episodes": args.sim3_episodes, "kinds": {}}

@@ -608,6 +608,15 @@ def test_gate_cost_after_a_push_covers_the_window_that_follows_it():
     assert since == [PUSH_FREE, 0, 1, 2, 3]
 
 
+def _straight_env_with_push(cfg, force_y):
+    """(reset, step, forced, quiet) of a flat straight-plan env: `forced` pushes the torso
+    force_y N along +y on the step it is passed to, `quiet` pushes nothing."""
+    env = FootstepEnv(cfg)
+    forced = ForcedDisturbance(push=jnp.asarray(True), push_body=jnp.asarray(env.push_bodies[0], jnp.int32),
+                               push_force=jnp.array([0.0, force_y, 0.0]), push_offset=jnp.zeros(3))
+    return jax.jit(env.reset), jax.jit(env.step), forced, forced.replace(push=jnp.asarray(False))
+
+
 def test_act_after_push_window_applies_the_action_only_after_a_push():
     """act_after_push_window = 2: the same full action every step is applied only on the 2
     agent steps after the one a push began in (the plan is displaced there and nowhere
@@ -616,12 +625,8 @@ def test_act_after_push_window_applies_the_action_only_after_a_push():
 
     cfg = make_env_config("approach3", eval_plan="straight", push_probability=0.0, curriculum=False,
                           fixed_slope_x=0.0, fixed_slope_y=0.0, act_after_push_window=2)
-    env = FootstepEnv(cfg)
-    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    reset, step, forced, quiet = _straight_env_with_push(cfg, 50.0)
     state = reset(jax.random.PRNGKey(0))
-    forced = ForcedDisturbance(push=jnp.asarray(True), push_body=jnp.asarray(env.push_bodies[0], jnp.int32),
-                               push_force=jnp.array([0.0, 50.0, 0.0]), push_offset=jnp.zeros(3))
-    quiet = forced.replace(push=jnp.asarray(False))
     acted, moved, gate = [], [], []
     for t in range(5):
         state = step(state, jnp.array([1.0, 0.0, 0.0]), forced if t == 1 else quiet)
@@ -650,12 +655,8 @@ def test_force_observer_hold_opens_the_gate_after_a_detected_push():
     cfg = make_env_config("approach3", eval_plan="straight", push_probability=0.0, curriculum=False,
                           fixed_slope_x=0.0, fixed_slope_y=0.0, residual_gate=True,
                           residual_kind="force", residual_hold=2)
-    env = FootstepEnv(cfg)
-    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    reset, step, forced, quiet = _straight_env_with_push(cfg, 400.0)
     state = reset(jax.random.PRNGKey(0))
-    forced = ForcedDisturbance(push=jnp.asarray(True), push_body=jnp.asarray(env.push_bodies[0], jnp.int32),
-                               push_force=jnp.array([0.0, 400.0, 0.0]), push_offset=jnp.zeros(3))
-    quiet = forced.replace(push=jnp.asarray(False))
     acted, flagged, since = [], [], []
     for t in range(6):
         state = step(state, jnp.array([1.0, 0.0, 0.0]), forced if t == 2 else quiet)

@@ -274,7 +274,8 @@ def test_force_kind_step_response_is_the_external_acceleration(gain, dt):
     v, c = np.array([0.0, 0.3, 0.0]), np.array([0.05, 0.0, 0.0])
     energy_r, _ = _run(params(gain), *constant_push(v, c, dt, ticks), dt)
     assert np.max(np.abs(energy_r)) < 1e-6
-    force_r, flagged = _run(force_params(gain, threshold=0.5 * ETA**2 * 0.05), *constant_push(v, c, dt, ticks), dt)
+    half = 0.5 * ETA**2 * 0.05
+    force_r, flagged = _run(force_params(gain, threshold=half), *constant_push(v, c, dt, ticks), dt)
     a = 0.5 * gain * dt
     k = np.arange(1, ticks + 1)[:, None]
     expected = -ETA**2 * c[:2] * (1 - ((1 - a) / (1 + a)) ** k)
