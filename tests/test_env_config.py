@@ -37,8 +37,9 @@ def test_field_names_are_unique_across_sub_configs():
     # gate_open_cost, flat_push_force_min/max, flat_push_probability, gate_open_cost_slope,
     # slope_box_mirrored, timing_change_cost, floor_tilt_obs, flat_push_direction_extra,
     # flat_push_body, gate_open_cost_after_push, gate_push_window, act_after_push_window,
-    # flat_push_once, flat_push_from_step)
-    assert len(names) == 88
+    # flat_push_once, flat_push_from_step, residual_kind, force_threshold, force_window,
+    # residual_hold)
+    assert len(names) == 92
 
 
 def test_layout_of_the_sub_configs():
