@@ -234,15 +234,17 @@ def add_residual_flags(p) -> None:
     p.add_argument("--residual-gate", action="store_true",
                    help="the agent acts only while the residual observer flags a disturbance")
     p.add_argument("--residual-kind", choices=("energy", "force"), default=None,
-                   help="with --residual-gate: the report's energy observer (default) or the LIP "
-                        "force observer, which also sees pushes across the CoM's velocity")
+                   help="with --residual-gate: the report's energy observer or the LIP force "
+                        "observer, which also sees pushes across the CoM's velocity (default: the "
+                        "agent's own, energy unless its config says force)")
     p.add_argument("--residual-threshold", type=_positive_float, default=None,
                    help="the observer's flag threshold on |r|, with --residual-gate: m^2/s for the "
-                        "energy kind (default 0.02), m/s^2 for the force kind (default 2.0)")
+                        "energy kind, m/s^2 for the force kind (default: the agent's own, else 0.02 "
+                        "and 2.0)")
     p.add_argument("--residual-hold", type=int, default=None, metavar="STEPS",
                    help="with --residual-gate: the gate stays open for STEPS agent steps after a step "
-                        "in which the observer flagged (default 0: only on the step after a flagged "
-                        "last tick, the report's rule)")
+                        "in which the observer flagged (default: the agent's own, 0 unless its config "
+                        "says otherwise: only on the step after a flagged last tick, the report's rule)")
 
 
 def cmd_scenario(args) -> int:
