@@ -588,14 +588,19 @@ def observe_step(spec: EnvSpec, state: EnvState, walker: ctl.WalkerState, ticks:
 def evaluation_trace(ticks: Ticks, act: Action, metrics: dict, outcome: Outcome, track, push_force) -> dict:
     """What the evaluation records of an agent step (per tick where the field has ticks)."""
     info = ticks.info
-    return {"com_pos": info.com_pos, "com_vel": info.com_vel, "zmp": info.zmp_measured,
-            "residual": ticks.residual_r,
+    return {"com_pos": info.com_pos, "zmp": info.zmp_measured, "residual": ticks.residual_r,
             "residual_flag": ticks.residual_flag, "push_active": ticks.push_active,
             "push_point": ticks.push_point, "push_force": push_force, "xi": act.xi,
             "acted": metrics["intervened"], "step_index": outcome.timing.index, "qpos": ticks.qpos,
             "mpc_converged": info.mpc_converged, "mpc_primal_residual": info.mpc_primal_residual,
             # approach 4: e_L = |L - L_des| (x, y) about the support sole (0 otherwise)
             "ang_mom_error": jnp.linalg.norm(track.ang_mom[:2] - track.ang_mom_des[:2])}
+
+
+def steps_since(event, count):
+    """An EnvState 'agent steps since' count after a step: 0 where the event happened in
+    it, else one more, capped at PUSH_FREE."""
+    return jnp.where(event, 0, jnp.minimum(count + 1, PUSH_FREE))
 
 
 def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturbance | None = None):
@@ -628,10 +633,9 @@ def advance_state(spec: EnvSpec, state: EnvState, action, forced: ForcedDisturba
     new_state = state.replace(walker=walker, disturbance=dist, residual=res,
                               residual_flag=ticks.residual_flag[-1], obs_history=stack, rng=key,
                               curriculum=cur, agent_steps=agent_steps, last_step_index=outcome.timing.index,
-                              steps_since_push=jnp.where(push_onset, 0,
-                                                         jnp.minimum(state.steps_since_push + 1, PUSH_FREE)),
-                              steps_since_flag=jnp.where(jnp.any(ticks.residual_flag), 0,
-                                                         jnp.minimum(state.steps_since_flag + 1, PUSH_FREE)))
+                              steps_since_push=steps_since(push_onset, state.steps_since_push),
+                              steps_since_flag=steps_since(jnp.any(ticks.residual_flag),
+                                                           state.steps_since_flag))
     trace = evaluation_trace(ticks, act, metrics, outcome, track, push_force)
     return new_state, Transition(obs=stack, reward=reward, done=outcome.done, truncated=outcome.truncated,
                                  terminated=outcome.terminated, metrics=metrics, reset_key=k_reset,
